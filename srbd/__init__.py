@@ -1,0 +1,1 @@
+"""Cassie description, single-rigid-body dynamics and the experiments."""
