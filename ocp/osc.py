@@ -1,0 +1,790 @@
+"""Operational space (whole-body inverse-dynamics) control: the low-level tracking controller (report §2.5).
+
+One QP per tick over ``z = [v̇ (nv), λ_c (3 per active contact point), λ_loop (3 per loop), τ (na)]``:
+
+* hard equalities: the full dynamics ``M v̇ + h = S τ + J_cᵀ λ_c + J_loopᵀ λ_loop``, the loop-closure
+  acceleration ``J_loop v̇ + J̇_loop v = -Kp e - Kd J_loop v`` and stance no-slip ``J_c v̇ + J̇_c v = -Kd J_c v``.
+  The constraint rows are stacked and reduced to an orthonormal basis of their row space (SVD, rank revealed),
+  so the redundant rows of a four-bar loop (rank 2 of 3) or a line contact (rank 5 of 6) never make the KKT
+  system singular;
+* inequalities: friction cone on every active contact point (linear pyramid, or the exact second-order cone
+  in the Clarabel path), a minimum normal force, torque limits;
+* cost: a weighted sum of task-space PD objectives ``‖J_t v̇ + J̇_t v - a_t*‖²`` (pelvis orientation, CoM height
+  or position, swing-foot points along a swing trajectory, a posture term on the actuated joints), optional
+  tracking of the planned stance wrench, and small regularization of every variable.
+
+Solver: the equality-constrained QP is solved exactly with one dense KKT solve (the fast path); when its
+contact forces leave the friction pyramid or its torques leave the limits, the full QP is solved with Clarabel
+(the fallback). Both paths are counted in :class:`OscStats`.
+
+Stance force (``OscConfig.stance_force``):
+
+* ``"jacobian"`` (the report): the planned stance wrench is mapped to the stance leg's actuated joints by the
+  static contact-Jacobian map ``S τ + J_cᵀ f + J_loopᵀ λ_loop = 0`` on the leg's joints (``τ = -Jᵀf`` with the
+  loop respected, least squares); those torques are fixed in the QP (hard rows) and the QP chooses the rest.
+* ``"track"``: the planned wrench is a weighted objective on the contact forces inside the QP.
+* ``"none"``: the wrench plan is ignored; the QP distributes contact forces (whole-body control).
+
+Interface used by the closed loop (``LowLevelController.update(t, q, v, plan) -> tau``) — ``plan`` is a
+:class:`LowLevelPlan`:
+
+* ``stance``: ``"double"``, or the name of the stance foot (``"left"``/``"right"``);
+* ``force`` (3,) world-frame ground reaction force on the stance foot in N, ``moment`` (3,) about the
+  stance-foot centre in N·m (``moment_axes`` picks the rows tracked; default world y, z as the SRBD input);
+* ``swing_target`` (3,) world foothold of the swing foot, ``touchdown_time`` (s, absolute) and
+  ``liftoff_time`` (s) of the swing; ``swing_height`` apex clearance (m) (default from the config);
+* ``pelvis_rpy`` (3,) desired pelvis roll-pitch-yaw (ZYX convention, rad) or ``pelvis_rotation`` (3, 3);
+* ``com_height`` (m, world z of the CoM) or ``base_height`` (pelvis z), ``com_xy`` (2,) used in double
+  support, ``com_velocity`` (3,) desired CoM velocity (m/s).
+
+The controller takes a :class:`RobotSpec` (pinocchio free-flyer model, contact points per foot, point-to-point
+loops, actuated joints and limits), so it is not Cassie-specific; :func:`RobotSpec.from_cassie` builds it from
+``srbd.cassie``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+import scipy.linalg
+import scipy.sparse as sp
+from scipy.spatial.transform import Rotation
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Robot description
+# ----------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PointLoop:
+    """A point-to-point loop closure: ``point_a`` on ``link_a`` coincides with ``point_b`` on ``link_b``.
+
+    Points are in the links' (pinocchio body frame) coordinates, m.
+    """
+
+    name: str
+    link_a: str
+    point_a: tuple[float, float, float]
+    link_b: str
+    point_b: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """What the controller needs to know about a floating-base robot.
+
+    ``feet`` maps a foot name to the names of its contact points; ``contact_points`` maps a point name to
+    ``(link name, local point (3,))``; ``actuated_joints`` names 1-DoF joints, ``torque_limits`` (na,) N·m;
+    ``base_link`` is the floating body (pelvis). ``posture_joints`` are the joints the posture term may use
+    (default: the actuated ones; never a spherical rod's spin DoF).
+    """
+
+    model: pin.Model
+    contact_points: Mapping[str, tuple[str, tuple[float, float, float]]]
+    feet: Mapping[str, tuple[str, ...]]
+    loops: tuple[PointLoop, ...]
+    actuated_joints: tuple[str, ...]
+    torque_limits: tuple[float, ...]
+    base_link: str
+    posture_joints: tuple[str, ...] | None = None
+
+    def __post_init__(self):
+        model = self.model
+        if model.joints[1].shortname() != "JointModelFreeFlyer":
+            raise ValueError("RobotSpec needs a free-flyer model (joint 1 must be JointModelFreeFlyer)")
+        if len(self.torque_limits) != len(self.actuated_joints):
+            raise ValueError(f"{len(self.torque_limits)} torque limits for "
+                             f"{len(self.actuated_joints)} actuated joints")
+        if any(not (lim > 0) for lim in self.torque_limits):
+            raise ValueError("torque limits must be positive")
+        for name in self.actuated_joints + tuple(self.posture_joints or ()):
+            if not model.existJointName(name):
+                raise ValueError(f"unknown joint {name!r}")
+            if model.joints[model.getJointId(name)].nv != 1:
+                raise ValueError(f"joint {name!r} is not a 1-DoF joint")
+        links = [link for link, _ in self.contact_points.values()] + [self.base_link]
+        links += [lp.link_a for lp in self.loops] + [lp.link_b for lp in self.loops]
+        for link in links:
+            if not model.existBodyName(link):
+                raise ValueError(f"unknown link {link!r}")
+        for foot, points in self.feet.items():
+            for p in points:
+                if p not in self.contact_points:
+                    raise ValueError(f"foot {foot!r}: unknown contact point {p!r}")
+
+    @classmethod
+    def from_cassie(cls, cassie) -> RobotSpec:
+        """Build the spec from ``srbd.cassie.load_cassie(...)``'s description object."""
+        cps = {name: (str(link), tuple(float(x) for x in pt))
+               for name, (link, pt) in cassie.contact_points.items()}
+        feet: dict[str, tuple[str, ...]] = {}
+        for side in ("left", "right"):
+            feet[side] = tuple(n for n in cps if n.startswith(side))
+        loops = tuple(
+            PointLoop(str(lp.name), str(lp.link_a), tuple(float(x) for x in lp.point_a), str(lp.link_b),
+                      tuple(float(x) for x in lp.point_b))
+            for lp in cassie.loops
+        )
+        model = cassie.model
+        base = getattr(cassie, "base_link", None)
+        if base is None:
+            base = _root_body_name(model)
+        return cls(model=model, contact_points=cps, feet=feet, loops=loops,
+                   actuated_joints=tuple(str(j) for j in cassie.actuated_joints),
+                   torque_limits=tuple(float(x) for x in np.asarray(cassie.torque_limits)), base_link=base)
+
+
+def _root_body_name(model: pin.Model) -> str:
+    for frame in model.frames:
+        if frame.parentJoint == 1 and frame.type == pin.FrameType.BODY:
+            return frame.name
+    raise ValueError("no body frame attached to the free flyer")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Configuration and plan
+# ----------------------------------------------------------------------------------------------------------
+
+_FORCE_MODES = ("jacobian", "track", "none")
+_CONES = ("pyramid", "soc")
+
+
+@dataclass(frozen=True)
+class OscConfig:
+    """Gains (1/s², 1/s), weights (dimensionless, relative) and limits of the OSC QP."""
+
+    # pelvis orientation
+    kp_orientation: float = 400.0
+    kd_orientation: float = 40.0
+    w_orientation: float = 10.0
+    # CoM / base position (xy used in double support, z always)
+    kp_com: float = 400.0
+    kd_com: float = 40.0
+    w_com: float = 10.0
+    kp_com_xy: float = 100.0
+    kd_com_xy: float = 20.0
+    # swing foot points
+    kp_swing: float = 900.0
+    kd_swing: float = 60.0
+    w_swing: float = 10.0
+    swing_height: float = 0.10
+    swing_down_speed: float = 0.3
+    # posture of the actuated joints
+    kp_posture: float = 100.0
+    kd_posture: float = 20.0
+    w_posture: float = 0.05
+    # constraint stabilization (Baumgarte): contact velocity damping, loop position/velocity gains
+    kd_contact: float = 0.0
+    kp_loop: float = 100.0
+    kd_loop: float = 20.0
+    # stance force handling
+    stance_force: str = "jacobian"
+    w_force: float = 1e-3
+    # regularization (per unit of variable squared)
+    reg_vdot: float = 1e-5
+    reg_force: float = 1e-7
+    reg_loop: float = 1e-9
+    reg_torque: float = 1e-5
+    # inequalities
+    friction: float = 0.6
+    min_normal_force: float = 1.0
+    cone: str = "pyramid"
+    rank_tol: float = 1e-6
+    fallback: bool = True
+    # impact-invariant projection (Yang & Posa 2021)
+    impact_invariant: bool = False
+    impact_window: float = 0.05
+
+    def __post_init__(self):
+        if self.stance_force not in _FORCE_MODES:
+            raise ValueError(f"stance_force must be one of {_FORCE_MODES}, got {self.stance_force!r}")
+        if self.cone not in _CONES:
+            raise ValueError(f"cone must be one of {_CONES}, got {self.cone!r}")
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and (not np.isfinite(value) or value < 0):
+                raise ValueError(f"{f.name} must be finite and non-negative, got {value}")
+        if not self.friction > 0:
+            raise ValueError("friction must be positive")
+
+
+@dataclass
+class LowLevelPlan:
+    """What the planner (MPC or a simple rule) asks of the low-level controller per tick (module doc)."""
+
+    stance: str = "double"
+    force: np.ndarray | None = None
+    moment: np.ndarray | None = None
+    moment_axes: tuple[int, ...] = (1, 2)
+    swing_target: np.ndarray | None = None
+    liftoff_time: float | None = None
+    touchdown_time: float | None = None
+    swing_height: float | None = None
+    pelvis_rpy: np.ndarray | None = None
+    pelvis_rotation: np.ndarray | None = None
+    com_height: float | None = None
+    base_height: float | None = None
+    com_xy: np.ndarray | None = None
+    com_velocity: np.ndarray | None = None
+
+
+@dataclass
+class OscStats:
+    """Per-run counters: ticks, fast/fallback/failed solves, torque clips, per-tick wall time (s)."""
+
+    ticks: int = 0
+    fast: int = 0
+    fallback: int = 0
+    failed: int = 0
+    clipped: int = 0
+    times: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        t = np.asarray(self.times) if self.times else np.zeros(1)
+        return {
+            "ticks": self.ticks, "fast_path": self.fast, "clarabel_fallback": self.fallback,
+            "infeasible": self.failed, "torque_clipped": self.clipped, "feasible_all": self.failed == 0,
+            "tick_time_median_ms": float(np.median(t) * 1e3),
+            "tick_time_p99_ms": float(np.percentile(t, 99) * 1e3),
+            "tick_time_max_ms": float(np.max(t) * 1e3),
+        }
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The QP
+# ----------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class QpSolution:
+    """Solution of one OSC QP: accelerations, contact point forces (k, 3), loop forces, torques, path used."""
+
+    vdot: np.ndarray
+    contact_forces: np.ndarray
+    loop_forces: np.ndarray
+    tau: np.ndarray
+    path: str
+    ok: bool
+
+
+class WholeBodyQp:
+    """Assemble and solve the OSC QP for given kinematic/dynamic terms (no robot knowledge here).
+
+    ``solve`` takes the mass matrix ``M`` (nv, nv, symmetric), bias ``h`` (nv), selection ``S`` (nv, na),
+    contact Jacobian ``Jc`` (3k, nv) with drift ``dc`` (3k: desired ``J_c v̇``), loop Jacobian ``Jl`` (3l, nv)
+    with drift ``dl``, cost rows ``tasks`` as ``(J (m, nv), a (m), w)`` meaning ``w‖J v̇ - a‖²``, optional
+    force rows ``(G (m, 3k), b (m), w)``, optional fixed torques ``(idx, values)``, torque limits (na).
+    """
+
+    def __init__(self, config: OscConfig):
+        self.config = config
+
+    def solve(self, M, h, S, Jc, dc, Jl, dl, tasks, tau_limit, force_rows=(), fixed_tau=None,
+              force_scale=100.0) -> QpSolution:
+        cfg = self.config
+        nv, na = S.shape
+        nc, nl = Jc.shape[0], Jl.shape[0]
+        n = nv + nc + nl + na
+        iv, ic = slice(0, nv), slice(nv, nv + nc)
+        il, it = slice(nv + nc, nv + nc + nl), slice(nv + nc + nl, n)
+
+        # --- cost ---
+        H = np.zeros((n, n))
+        g = np.zeros(n)
+        for J, a, w in tasks:
+            H[iv, iv] += w * (J.T @ J)
+            g[iv] -= w * (J.T @ a)
+        for G, b, w in force_rows:
+            H[ic, ic] += w * (G.T @ G)
+            g[ic] -= w * (G.T @ b)
+        d = np.concatenate([np.full(nv, cfg.reg_vdot), np.full(nc, cfg.reg_force), np.full(nl, cfg.reg_loop),
+                            np.full(na, cfg.reg_torque)])
+        H[np.diag_indices(n)] += d
+
+        # --- equalities: dynamics + rank-reduced constraint rows + fixed torques ---
+        Jall = np.vstack([Jc, Jl])
+        dall = np.concatenate([dc, dl])
+        rows = [np.hstack([M, -Jc.T, -Jl.T, -S])]
+        rhs = [-h]
+        if Jall.shape[0]:
+            U, s, _ = np.linalg.svd(Jall, full_matrices=False)
+            r = int(np.sum(s > cfg.rank_tol * max(s[0], 1.0)))
+            Ur = U[:, :r]
+            A_c = np.zeros((r, n))
+            A_c[:, iv] = Ur.T @ Jall
+            rows.append(A_c)
+            rhs.append(Ur.T @ dall)
+        if fixed_tau is not None and len(fixed_tau[0]):
+            idx, val = fixed_tau
+            A_t = np.zeros((len(idx), n))
+            A_t[np.arange(len(idx)), nv + nc + nl + np.asarray(idx)] = 1.0
+            rows.append(A_t)
+            rhs.append(np.asarray(val, dtype=float))
+        A = np.vstack(rows)
+        b = np.concatenate(rhs)
+        m = A.shape[0]
+
+        # --- fast path: one KKT solve ---
+        K = np.zeros((n + m, n + m))
+        K[:n, :n] = H
+        K[:n, n:] = A.T
+        K[n:, :n] = A
+        sol = np.linalg.solve(K, np.concatenate([-g, b]))
+        z = sol[:n]
+        if self._feasible(z[ic], z[it], tau_limit, fixed_tau):
+            return self._unpack(z, iv, ic, il, it, "kkt", True)
+        if not cfg.fallback:
+            return self._unpack(z, iv, ic, il, it, "kkt-infeasible", False)
+        return self._clarabel(H, g, A, b, n, nv, nc, nl, na, tau_limit, fixed_tau, force_scale, z,
+                              (iv, ic, il, it))
+
+    def _feasible(self, lam, tau, tau_limit, fixed_tau, tol=1e-9) -> bool:
+        cfg = self.config
+        f = lam.reshape(-1, 3)
+        mu = cfg.friction / np.sqrt(2.0) if cfg.cone == "pyramid" else cfg.friction
+        if len(f):
+            if np.any(f[:, 2] < cfg.min_normal_force - tol):
+                return False
+            if cfg.cone == "pyramid":
+                if np.any(np.abs(f[:, :2]) > mu * f[:, 2:3] + tol):
+                    return False
+            elif np.any(np.linalg.norm(f[:, :2], axis=1) > mu * f[:, 2] + tol):
+                return False
+        lim = np.asarray(tau_limit)
+        free = np.ones(len(tau), bool)
+        if fixed_tau is not None and len(fixed_tau[0]):
+            free[np.asarray(fixed_tau[0])] = False
+        return bool(np.all(np.abs(tau[free]) <= lim[free] + tol))
+
+    def _unpack(self, z, iv, ic, il, it, path, ok) -> QpSolution:
+        return QpSolution(z[iv].copy(), z[ic].reshape(-1, 3).copy(), z[il].copy(), z[it].copy(), path, ok)
+
+    def _clarabel(self, H, g, A, b, n, nv, nc, nl, na, tau_limit, fixed_tau, force_scale, z0, slices):
+        import clarabel
+
+        cfg = self.config
+        iv, ic, il, it = slices
+        # variable scaling z = D z' (forces and torques of order 1)
+        D = np.ones(n)
+        D[ic] = force_scale
+        D[il] = force_scale
+        D[it] = max(float(np.max(tau_limit)), 1.0)
+        Hs = H * D[:, None] * D[None, :]
+        gs = g * D
+        As = A * D[None, :]
+        k = nc // 3
+        blocks_A = [As]
+        blocks_b = [b]
+        cones = [clarabel.ZeroConeT(A.shape[0])]
+        # torque limits (free torques only)
+        free = np.ones(na, bool)
+        if fixed_tau is not None and len(fixed_tau[0]):
+            free[np.asarray(fixed_tau[0])] = False
+        fi = np.flatnonzero(free)
+        lim = np.asarray(tau_limit, float)[fi]
+        G_t = np.zeros((2 * len(fi), n))
+        G_t[np.arange(len(fi)), nv + nc + nl + fi] = D[nv + nc + nl + fi]
+        G_t[len(fi) + np.arange(len(fi)), nv + nc + nl + fi] = -D[nv + nc + nl + fi]
+        lin_G = [G_t]
+        lin_h = [np.concatenate([lim, lim])]
+        socs = []
+        for j in range(k):
+            cx, cy, cz = nv + 3 * j, nv + 3 * j + 1, nv + 3 * j + 2
+            Gf = np.zeros((5 if cfg.cone == "pyramid" else 1, n))
+            if cfg.cone == "pyramid":
+                mu = cfg.friction / np.sqrt(2.0)
+                for r, (c, sgn) in enumerate([(cx, 1), (cx, -1), (cy, 1), (cy, -1)]):
+                    Gf[r, c] = sgn * D[c]
+                    Gf[r, cz] = -mu * D[cz]
+                Gf[4, cz] = -D[cz]
+                lin_G.append(Gf)
+                lin_h.append(np.array([0, 0, 0, 0, -cfg.min_normal_force]))
+            else:
+                Gf[0, cz] = -D[cz]
+                lin_G.append(Gf)
+                lin_h.append(np.array([-cfg.min_normal_force]))
+                S = np.zeros((3, n))
+                S[0, cz] = -cfg.friction * D[cz]
+                S[1, cx] = -D[cx]
+                S[2, cy] = -D[cy]
+                socs.append(S)
+        Glin = np.vstack(lin_G)
+        blocks_A.append(Glin)
+        blocks_b.append(np.concatenate(lin_h))
+        cones.append(clarabel.NonnegativeConeT(Glin.shape[0]))
+        for S in socs:
+            blocks_A.append(S)
+            blocks_b.append(np.zeros(3))
+            cones.append(clarabel.SecondOrderConeT(3))
+        P = sp.csc_matrix(np.triu(Hs))
+        Aall = sp.csc_matrix(np.vstack(blocks_A))
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.presolve_enable = False
+        solver = clarabel.DefaultSolver(P, gs, Aall, np.concatenate(blocks_b), cones, settings)
+        res = solver.solve()
+        status = str(res.status)
+        ok = status in ("Solved", "AlmostSolved", "SolverStatus.Solved", "SolverStatus.AlmostSolved")
+        if not ok:
+            return self._unpack(z0, iv, ic, il, it, f"clarabel-{status}", False)
+        z = np.asarray(res.x) * D
+        return self._unpack(z, iv, ic, il, it, "clarabel", True)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Swing trajectory
+# ----------------------------------------------------------------------------------------------------------
+
+
+def swing_trajectory(p0, p1, t0, t1, t, apex, down_speed=0.3):
+    """Swing-foot point reference at time ``t`` (s): position, velocity, acceleration (3,) each, world.
+
+    Horizontal: minimum-jerk from ``p0`` to ``p1`` over ``[t0, t1]``. Vertical: minimum-jerk blend from
+    ``p0_z`` to ``p1_z`` plus a bump ``apex·64 s³(1-s)³`` (peak ``apex`` above the blend at mid-swing, zero
+    velocity and acceleration at both ends). After ``t1`` (late touchdown) the point keeps descending at
+    ``down_speed`` (m/s) below the target so the foot seeks the ground.
+    """
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    T = max(t1 - t0, 1e-6)
+    if t >= t1:
+        dz = down_speed * (t - t1)
+        return p1 - np.array([0, 0, dz]), np.array([0, 0, -down_speed]) * (t > t1), np.zeros(3)
+    s = min(max((t - t0) / T, 0.0), 1.0)
+    b = 10 * s**3 - 15 * s**4 + 6 * s**5
+    db = (30 * s**2 - 60 * s**3 + 30 * s**4) / T
+    ddb = (60 * s - 180 * s**2 + 120 * s**3) / T**2
+    bump = 64 * s**3 * (1 - s) ** 3
+    dbump = 64 * (3 * s**2 * (1 - s) ** 3 - 3 * s**3 * (1 - s) ** 2) / T
+    ddbump = 64 * (6 * s * (1 - s) ** 3 - 18 * s**2 * (1 - s) ** 2 + 6 * s**3 * (1 - s)) / T**2
+    pos = p0 + (p1 - p0) * b
+    vel = (p1 - p0) * db
+    acc = (p1 - p0) * ddb
+    pos[2] += apex * bump
+    vel[2] += apex * dbump
+    acc[2] += apex * ddbump
+    return pos, vel, acc
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The controller
+# ----------------------------------------------------------------------------------------------------------
+
+
+class LowLevelController:
+    """OSC tracking controller for a floating-base robot described by a :class:`RobotSpec`.
+
+    ``update(t, q, v, plan) -> tau`` (na,) in the order of ``spec.actuated_joints``. ``last`` holds the last
+    :class:`QpSolution`, ``stats`` the counters and timings.
+    """
+
+    def __init__(self, spec: RobotSpec, config: OscConfig | None = None):
+        self.spec = spec
+        self.config = config or OscConfig()
+        self.model = pin.Model(spec.model)
+        model = self.model
+        self.data = model.createData()
+        self.qp = WholeBodyQp(self.config)
+        self.stats = OscStats()
+        self.last: QpSolution | None = None
+        self.mass = float(sum(inertia.mass for inertia in model.inertias))
+        # operational frames for contact points and loop points
+        self._point_frames: dict[str, int] = {}
+        for name, (link, pt) in spec.contact_points.items():
+            self._point_frames[name] = self._add_point_frame("osc_cp_" + name, link, pt)
+        self._loop_frames = []
+        for lp in spec.loops:
+            fa = self._add_point_frame(f"osc_loop_{lp.name}_a", lp.link_a, lp.point_a)
+            fb = self._add_point_frame(f"osc_loop_{lp.name}_b", lp.link_b, lp.point_b)
+            self._loop_frames.append((fa, fb))
+        self.data = model.createData()
+        self._base_frame = model.getFrameId(spec.base_link)
+        # actuation selection
+        self.act_v = np.array([model.joints[model.getJointId(j)].idx_v for j in spec.actuated_joints])
+        self.act_q = np.array([model.joints[model.getJointId(j)].idx_q for j in spec.actuated_joints])
+        self.S = np.zeros((model.nv, len(self.act_v)))
+        self.S[self.act_v, np.arange(len(self.act_v))] = 1.0
+        self.tau_limit = np.asarray(spec.torque_limits, float)
+        posture = spec.posture_joints if spec.posture_joints is not None else spec.actuated_joints
+        self.post_v = np.array([model.joints[model.getJointId(j)].idx_v for j in posture])
+        self.post_q = np.array([model.joints[model.getJointId(j)].idx_q for j in posture])
+        self.q_nominal: np.ndarray | None = None
+        # leg structure: velocity indices of each foot's leg and the loops that close on it
+        self._foot_dofs, self._foot_loops, self._foot_act = {}, {}, {}
+        for foot, points in spec.feet.items():
+            chain = set()
+            for p in points:
+                chain |= set(int(j) for j in model.supports[model.frames[self._point_frames[p]].parentJoint])
+            chain -= {0, 1}
+            loops = []
+            for i, (fa, fb) in enumerate(self._loop_frames):
+                ja = set(int(j) for j in model.supports[model.frames[fa].parentJoint]) - {0, 1}
+                jb = set(int(j) for j in model.supports[model.frames[fb].parentJoint]) - {0, 1}
+                if (ja | jb) & chain:
+                    loops.append(i)
+                    chain |= ja | jb
+            dofs = sorted(v for j in chain for v in range(model.joints[j].idx_v,
+                                                           model.joints[j].idx_v + model.joints[j].nv))
+            self._foot_dofs[foot] = np.array(dofs)
+            self._foot_loops[foot] = loops
+            self._foot_act[foot] = np.array([i for i, vi in enumerate(self.act_v) if vi in set(dofs)])
+        # swing bookkeeping
+        self._swing_foot: str | None = None
+        self._swing_start: dict[str, np.ndarray] = {}
+        self._swing_t0 = 0.0
+
+    # ------------------------------------------------------------------ helpers
+    def _add_point_frame(self, name, link, point) -> int:
+        model = self.model
+        body = model.frames[model.getFrameId(link)]
+        placement = body.placement * pin.SE3(np.eye(3), np.asarray(point, float))
+        return model.addFrame(pin.Frame(name, body.parentJoint, model.getFrameId(link), placement,
+                                        pin.FrameType.OP_FRAME))
+
+    def set_nominal(self, q_nominal: np.ndarray) -> None:
+        """Posture reference (nq,) for the posture term (e.g. the standing configuration)."""
+        self.q_nominal = np.asarray(q_nominal, float).copy()
+
+    def compute_terms(self, q, v):
+        """Kinematics and dynamics at (q, v): fill ``self.data``; ``self.M`` is the symmetrized M."""
+        model, data = self.model, self.data
+        pin.computeAllTerms(model, data, q, v)
+        M = data.M
+        self.M = np.triu(M) + np.triu(M, 1).T
+        self.h = data.nle.copy()
+        pin.centerOfMass(model, data, q, v, np.zeros(model.nv))  # also second-order kinematics with a = 0
+        pin.updateFramePlacements(model, data)
+        self.com = data.com[0].copy()
+        self.vcom = data.vcom[0].copy()
+        self.com_drift = data.acom[0].copy()
+        self.Jcom = data.Jcom.copy()
+
+    def point_kinematics(self, frame_id, v):
+        """World position (3), Jacobian (3, nv), velocity (3) and drift J̇v (3) of an operational point."""
+        model, data = self.model, self.data
+        J = pin.getFrameJacobian(model, data, frame_id, LWA)[:3]
+        a = pin.getFrameClassicalAcceleration(model, data, frame_id, LWA).linear
+        return data.oMf[frame_id].translation.copy(), J, J @ v, np.asarray(a).copy()
+
+    def foot_points(self, foot: str):
+        return [self._point_frames[p] for p in self.spec.feet[foot]]
+
+    def foot_position(self, foot: str) -> np.ndarray:
+        """Mean world position of the foot's contact points (after ``compute_terms``)."""
+        return np.mean([self.data.oMf[f].translation for f in self.foot_points(foot)], axis=0)
+
+    def base_pose(self):
+        """World rotation (3, 3) and position (3) of the base link, after ``compute_terms``."""
+        M = self.data.oMf[self._base_frame]
+        return M.rotation.copy(), M.translation.copy()
+
+    # ------------------------------------------------------------------ stance wrench map
+    def stance_torques(self, foot: str, force, moment=None, moment_axes=(1, 2)):
+        """Static map of the foot wrench to the leg's actuated torques (``τ = -Jᵀf`` with loops respected).
+
+        The wrench (world force (3) N, moment (3) about the foot centre, rows ``moment_axes``) is distributed
+        on the foot's contact points by the minimum-norm solution, then ``S τ + J_cᵀ f + J_loopᵀ λ = 0`` is
+        solved on the leg's joints in least squares. Returns the actuated indices and torques (clipped).
+        """
+        model, data = self.model, self.data
+        pts = self.foot_points(foot)
+        center = self.foot_position(foot)
+        G = self._wrench_map(pts, center, moment_axes)
+        target = np.concatenate([np.asarray(force, float), np.zeros(len(moment_axes)) if moment is None
+                                 else np.asarray(moment, float)[list(moment_axes)]])
+        fpts = np.linalg.lstsq(G, target, rcond=None)[0]
+        dofs = self._foot_dofs[foot]
+        Jc = np.vstack([pin.getFrameJacobian(model, data, f, LWA)[:3] for f in pts])[:, dofs]
+        rhs = -Jc.T @ fpts
+        cols = [self.S[dofs][:, self._foot_act[foot]]]
+        for i in self._foot_loops[foot]:
+            fa, fb = self._loop_frames[i]
+            Jl = (pin.getFrameJacobian(model, data, fa, LWA)[:3]
+                  - pin.getFrameJacobian(model, data, fb, LWA)[:3])
+            cols.append(Jl[:, dofs].T)
+        Amat = np.hstack(cols)
+        x = np.linalg.lstsq(Amat, rhs, rcond=None)[0]
+        idx = self._foot_act[foot]
+        tau = np.clip(x[: len(idx)], -self.tau_limit[idx], self.tau_limit[idx])
+        return idx, tau
+
+    def _wrench_map(self, pts, center, moment_axes):
+        k = len(pts)
+        G = np.zeros((3 + len(moment_axes), 3 * k))
+        for j, f in enumerate(pts):
+            G[:3, 3 * j:3 * j + 3] = np.eye(3)
+            r = self.data.oMf[f].translation - center
+            G[3:, 3 * j:3 * j + 3] = pin.skew(r)[list(moment_axes)]
+        return G
+
+    # ------------------------------------------------------------------ main update
+    def update(self, t: float, q: np.ndarray, v: np.ndarray, plan: LowLevelPlan) -> np.ndarray:
+        """One controller tick: returns joint torques (na,) in ``spec.actuated_joints`` order."""
+        t_start = time.perf_counter()
+        cfg = self.config
+        model = self.model
+        self.compute_terms(q, v)
+        if self.q_nominal is None:
+            self.q_nominal = np.asarray(q, float).copy()
+
+        stance_feet = list(self.spec.feet) if plan.stance == "double" else [plan.stance]
+        for foot in stance_feet:
+            if foot not in self.spec.feet:
+                raise ValueError(f"unknown stance {plan.stance!r}; feet: {list(self.spec.feet)}")
+        swing_feet = [f for f in self.spec.feet if f not in stance_feet]
+
+        # contacts
+        Jc_rows, dc_rows, cpts = [], [], []
+        for foot in stance_feet:
+            for f in self.foot_points(foot):
+                _, J, vel, drift = self.point_kinematics(f, v)
+                Jc_rows.append(J)
+                dc_rows.append(-drift - cfg.kd_contact * vel)
+                cpts.append(f)
+        Jc = np.vstack(Jc_rows) if Jc_rows else np.zeros((0, model.nv))
+        dc = np.concatenate(dc_rows) if dc_rows else np.zeros(0)
+        # loops
+        Jl_rows, dl_rows = [], []
+        for fa, fb in self._loop_frames:
+            pa, Ja, va, aa = self.point_kinematics(fa, v)
+            pb, Jb, vb, ab = self.point_kinematics(fb, v)
+            Jl_rows.append(Ja - Jb)
+            dl_rows.append(-(aa - ab) - cfg.kp_loop * (pa - pb) - cfg.kd_loop * (va - vb))
+        Jl = np.vstack(Jl_rows) if Jl_rows else np.zeros((0, model.nv))
+        dl = np.concatenate(dl_rows) if dl_rows else np.zeros(0)
+
+        tasks = self._tasks(t, q, v, plan, stance_feet, swing_feet, cpts)
+
+        force_rows, fixed = [], None
+        if plan.stance != "double" and plan.force is not None:
+            foot = plan.stance
+            if cfg.stance_force == "track" and cfg.w_force > 0:
+                G = self._wrench_map(self.foot_points(foot), self.foot_position(foot), plan.moment_axes)
+                target = np.concatenate([plan.force, np.zeros(len(plan.moment_axes)) if plan.moment is None
+                                         else np.asarray(plan.moment)[list(plan.moment_axes)]])
+                force_rows.append((G, target, cfg.w_force))
+            elif cfg.stance_force == "jacobian":
+                fixed = self.stance_torques(foot, plan.force, plan.moment, plan.moment_axes)
+
+        sol = self.qp.solve(self.M, self.h, self.S, Jc, dc, Jl, dl, tasks, self.tau_limit,
+                            force_rows=force_rows, fixed_tau=fixed, force_scale=self.mass * 9.81 / 2)
+        st = self.stats
+        st.ticks += 1
+        if sol.path == "kkt":
+            st.fast += 1
+        elif sol.ok:
+            st.fallback += 1
+        else:
+            st.failed += 1
+        tau = np.clip(sol.tau, -self.tau_limit, self.tau_limit)
+        if np.any(np.abs(sol.tau) > self.tau_limit + 1e-6):
+            st.clipped += 1
+        self.last = sol
+        st.times.append(time.perf_counter() - t_start)
+        return tau
+
+    # ------------------------------------------------------------------ tasks
+    def _tasks(self, t, q, v, plan, stance_feet, swing_feet, cpts):
+        cfg = self.config
+        model, data = self.model, self.data
+        tasks = []
+        # pelvis orientation
+        R, pbase = self.base_pose()
+        if plan.pelvis_rotation is not None:
+            Rd = np.asarray(plan.pelvis_rotation, float)
+        elif plan.pelvis_rpy is not None:
+            Rd = Rotation.from_euler("ZYX", np.asarray(plan.pelvis_rpy, float)[::-1]).as_matrix()
+        else:
+            Rd = np.eye(3)
+        Jb = pin.getFrameJacobian(model, data, self._base_frame, LWA)
+        ab = pin.getFrameClassicalAcceleration(model, data, self._base_frame, LWA)
+        omega = Jb[3:] @ v
+        e_rot = pin.log3(R @ Rd.T)  # world-frame rotation error
+        a_rot = -cfg.kp_orientation * e_rot - cfg.kd_orientation * omega - np.asarray(ab.angular)
+        tasks.append(self._maybe_project(Jb[3:], a_rot, omega, cfg.w_orientation, v, t, plan, swing_feet,
+                                         -cfg.kp_orientation * e_rot, cfg.kd_orientation))
+        # height (CoM or base) and CoM xy in double support
+        vd = np.zeros(3) if plan.com_velocity is None else np.asarray(plan.com_velocity, float)
+        if plan.base_height is not None:
+            vb = Jb[2] @ v
+            a_z = -cfg.kp_com * (pbase[2] - plan.base_height) - cfg.kd_com * (vb - vd[2]) - ab.linear[2]
+            tasks.append((Jb[2:3], np.array([a_z]), cfg.w_com))
+        else:
+            zd = plan.com_height if plan.com_height is not None else self.com[2]
+            a_z = -cfg.kp_com * (self.com[2] - zd) - cfg.kd_com * (self.vcom[2] - vd[2]) - self.com_drift[2]
+            tasks.append((self.Jcom[2:3], np.array([a_z]), cfg.w_com))
+        if plan.stance == "double":
+            xy = plan.com_xy
+            if xy is None:
+                xy = np.mean([self.data.oMf[f].translation[:2] for f in cpts], axis=0)
+            a_xy = (-cfg.kp_com_xy * (self.com[:2] - xy) - cfg.kd_com_xy * (self.vcom[:2] - vd[:2])
+                    - self.com_drift[:2])
+            tasks.append((self.Jcom[:2], a_xy, cfg.w_com))
+        # swing foot points
+        for foot in swing_feet:
+            if plan.swing_target is None:
+                continue
+            if self._swing_foot != foot:
+                self._swing_foot = foot
+                self._swing_t0 = t if plan.liftoff_time is None else plan.liftoff_time
+                self._swing_start = {p: data.oMf[self._point_frames[p]].translation.copy()
+                                     for p in self.spec.feet[foot]}
+            t1 = plan.touchdown_time if plan.touchdown_time is not None else self._swing_t0 + 0.35
+            apex = plan.swing_height if plan.swing_height is not None else cfg.swing_height
+            center0 = np.mean(list(self._swing_start.values()), axis=0)
+            target = np.asarray(plan.swing_target, float)
+            for p, start in self._swing_start.items():
+                offset = start - center0  # keep the foot's shape (toe/heel offsets) from lift-off, level
+                offset[2] = 0.0
+                pd, vdes, ades = swing_trajectory(start, target + offset, self._swing_t0, t1, t, apex,
+                                                  cfg.swing_down_speed)
+                x, J, vel, drift = self.point_kinematics(self._point_frames[p], v)
+                a = ades - cfg.kp_swing * (x - pd) - cfg.kd_swing * (vel - vdes) - drift
+                tasks.append((J, a, cfg.w_swing))
+        if not swing_feet or plan.swing_target is None:
+            if plan.stance == "double":
+                self._swing_foot = None
+        # posture (actuated joints)
+        if cfg.w_posture > 0 and len(self.post_v):
+            dq = pin.difference(model, self.q_nominal, q)[self.post_v]
+            Jp = np.zeros((len(self.post_v), model.nv))
+            Jp[np.arange(len(self.post_v)), self.post_v] = 1.0
+            a = -cfg.kp_posture * dq - cfg.kd_posture * v[self.post_v]
+            tasks.append((Jp, a, cfg.w_posture))
+        return tasks
+
+    def _maybe_project(self, J, a, vel, w, v, t, plan, swing_feet, kp_term, kd):
+        """Impact-invariant projection: ignore the task-velocity error a swing-foot impulse can cause."""
+        cfg = self.config
+        if not (cfg.impact_invariant and swing_feet and plan.touchdown_time is not None
+                and abs(t - plan.touchdown_time) < cfg.impact_window):
+            return (J, a, w)
+        Jimp = np.vstack([self.point_kinematics(f, v)[1] for foot in swing_feet
+                          for f in self.foot_points(foot)])
+        Minv_JT = scipy.linalg.solve(self.M, Jimp.T, assume_a="pos")
+        B = J @ Minv_JT  # task velocity change per unit impulse
+        P = B @ np.linalg.pinv(B)
+        vel_proj = vel - P @ vel
+        a_new = a + kd * vel - kd * vel_proj
+        return (J, a_new, w)
+
+
+def make_plan(**kwargs) -> LowLevelPlan:
+    """Convenience constructor: arrays converted to float numpy arrays."""
+    for k in ("force", "moment", "swing_target", "pelvis_rpy", "com_xy", "com_velocity"):
+        if kwargs.get(k) is not None:
+            kwargs[k] = np.asarray(kwargs[k], float)
+    return LowLevelPlan(**kwargs)
+
+
+__all__ = [
+    "PointLoop", "RobotSpec", "OscConfig", "LowLevelPlan", "OscStats", "QpSolution", "WholeBodyQp",
+    "LowLevelController", "swing_trajectory", "make_plan",
+]
