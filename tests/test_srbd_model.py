@@ -234,3 +234,35 @@ def test_model_rejects_bad_arguments(params):
         SrbdModel(params, variant="quadratic")
     with pytest.raises(ValueError, match="SrbdParams"):
         SrbdModel({"mass": 1.0})
+
+
+@pytest.fixture(scope="module")
+def cassie():
+    from srbd.cassie import load_cassie
+
+    return load_cassie()
+
+
+def test_from_cassie(cassie):
+    """Mass 32.94 kg; r* = toe/heel midpoints; inertia from pinocchio's composite rigid body algorithm."""
+    params = SrbdParams.from_cassie(cassie, height=0.95, foot_spread=0.27)
+    assert params.mass == pytest.approx(32.94, abs=0.01)
+    q = cassie.standing_configuration(height=0.95, foot_spread=0.27)
+    model, data = cassie.model, cassie.model.createData()
+    pin.ccrba(model, data, q, np.zeros(model.nv))
+    np.testing.assert_allclose(params.inertia, data.Ig.inertia, atol=1e-10)
+    np.testing.assert_allclose(params.com, pin.centerOfMass(model, data, q), atol=1e-12)
+    points = cassie.contact_positions(q)
+    for s, side in enumerate(("left", "right")):
+        np.testing.assert_allclose(params.feet[s], 0.5 * (points[f"{side}_toe"] + points[f"{side}_heel"]),
+                                   atol=1e-12)
+    # standing on flat ground z = 0 with the feet 0.27 m apart, the CoM ~0.83 m high between them
+    np.testing.assert_allclose(params.feet[:, 2], 0.0, atol=1e-5)
+    assert params.feet[0, 1] - params.feet[1, 1] == pytest.approx(0.27, abs=1e-5)
+    assert 0.78 < params.com[2] < 0.88
+    np.testing.assert_allclose(params.force[:, 2], params.mass * G)
+    model_srbd = SrbdModel(params)
+    x0, r0, u0 = model_srbd.nominal("right")
+    np.testing.assert_allclose(model_srbd.dynamics(x0, r0, u0).full().ravel()[SLICE_OMEGA], 0.0, atol=1e-9)
+    lower = SrbdParams.from_cassie(cassie, height=0.85, foot_spread=0.27)
+    assert lower.com[2] < params.com[2] - 0.05
