@@ -14,11 +14,12 @@ Variants:
   (``I₀`` = ``params.inertia`` at θ = 0). Its linearization at the nominal point (θ = 0, ω = 0) equals the
   report's, so it only matters as a simulation/prediction model.
 
-Collocation: the transcription uses trapezoidal collocation, ``x₊ − x = h/2 (ẋ + ẋ₊)``. With affine
-dynamics it is one linear equality per knot interval touching only the two knots (sparse rows, no midpoint
-variables), it is exact for the piecewise-linear force profile the MPC plans, and it is second order.
-Hermite–Simpson would also be linear but needs midpoint inputs (extra friction cones) or products
-``A·A`` that make every row dense in the residual parameters.
+Collocation: the transcription (``ocp``) uses trapezoidal collocation, ``x₊ − x = h/2 (ẋ + ẋ₊)``, with the
+input held over each interval (the first interval's force is what the low level applies). With affine
+dynamics it is one linear equality per interval touching only its two knots and one input (sparse rows, no
+midpoint variables, one friction cone per interval), and it is second order in h. Hermite–Simpson would also
+be linear but needs midpoint inputs (more cones) or products ``A·A`` that make every row dense in the
+residual parameters.
 """
 
 from __future__ import annotations
