@@ -7,6 +7,10 @@ Physics (defaults of :class:`SimConfig`, saved with results through :meth:`SimCo
 * achilles (and any other) loops closed with ``JOINT_POINT2POINT`` constraints, ``maxForce = 1e5`` N;
 * PyBullet's default velocity motors disabled (force 0), link and joint damping zero, torque control on
   the 10 actuated joints, clipped at the torque limits; passive joints free;
+* the achilles rod's spin about its own axis (``*-achilles-ball-3``, axial inertia ~4e-6 kg·m², moves
+  nothing else) gets a tiny viscous torque ``-rod_spin_damping q̇`` (2e-4 N·m·s/rad, about critical for the
+  pendulum its off-axis CoM makes under gravity): undamped it spins up
+  to ~15 rad/s in transients and bangs into its ±pi limits;
 * springs ``"locked"`` (fixed joints in the URDF) or ``"free"`` (joint torques ``-k q - d q̇`` each tick,
   rest angle 0);
 * Coulomb friction: Bullet multiplies the two bodies' coefficients; feet and terrain use
@@ -73,6 +77,7 @@ class SimConfig:
         default_factory=lambda: PinholeCamera.from_fov(64, 48, 60.0, near=0.05, far=5.0))
     camera_extrinsics: Extrinsics = dataclasses.field(default_factory=default_camera_extrinsics)
     visual_meshes: bool = False
+    rod_spin_damping: float = 2e-4
 
     def __post_init__(self):
         if self.springs not in ("locked", "free"):
@@ -84,6 +89,9 @@ class SimConfig:
             raise ValueError(f"SimConfig.restitution must be in [0, 1], got {self.restitution}")
         if self.contact_threshold < 0:
             raise ValueError(f"SimConfig.contact_threshold must be >= 0, got {self.contact_threshold}")
+        if not 0 <= self.rod_spin_damping < 0.01:
+            raise ValueError(f"SimConfig.rod_spin_damping must be in [0, 0.01) N·m·s/rad (explicit damping "
+                             f"of a 4e-6 kg·m² spin), got {self.rod_spin_damping}")
         if self.solver_iterations < 1:
             raise ValueError(f"SimConfig.solver_iterations must be >= 1, got {self.solver_iterations}")
         if not isinstance(self.camera, PinholeCamera):
@@ -228,7 +236,13 @@ class CassieSim:
             self.spring_kd = np.array([c.springs[j] for j in names], dtype=float).reshape(-1, 2)
             self.spring_v = np.array([self.model.joints[self.model.getJointId(j)].idx_v for j in names])
             self.spring_q = np.array([self.model.joints[self.model.getJointId(j)].idx_q for j in names])
-        self._torque_joints = self.actuated_bullet + self.spring_bullet
+        # the achilles rod's spin about its own axis moves nothing but the rod (axial inertia ~4e-6 kg·m²);
+        # undamped it spins up to ~15 rad/s in transients and bangs into its ±pi limits
+        self.spin_joints = [n for n in self.model.names[2:] if n.endswith("achilles-ball-3")]
+        self.spin_bullet = [self.map.bullet_index(j) for j in self.spin_joints]
+        self.spin_v = np.array([self.model.joints[self.model.getJointId(j)].idx_v for j in self.spin_joints],
+                               dtype=int)
+        self._torque_joints = self.actuated_bullet + self.spring_bullet + self.spin_bullet
 
     def _setup_loops(self):
         p = self.p
@@ -333,10 +347,12 @@ class CassieSim:
             tau = clipped
         self._tau_applied = tau
         forces = list(tau)
-        if self.spring_bullet:
+        if self.spring_bullet or self.spin_bullet:
             q, v = self.state()
             k, d = self.spring_kd[:, 0], self.spring_kd[:, 1]
-            forces += list(-k * q[self.spring_q] - d * v[self.spring_v])
+            if self.spring_bullet:
+                forces += list(-k * q[self.spring_q] - d * v[self.spring_v])
+            forces += list(-self.config.rod_spin_damping * v[self.spin_v])
         p = self.p
         x_before = self.srbd_state()
         p.setJointMotorControlArray(self.robot, self._torque_joints, pb.TORQUE_CONTROL, forces=forces)

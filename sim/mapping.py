@@ -28,6 +28,11 @@ def pose_matrix(pos, quat_xyzw) -> np.ndarray:
     return T
 
 
+def _cross(a, b) -> np.ndarray:
+    """3-vector cross product (np.cross has ~50 µs of overhead)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _quat_to_matrix(q) -> np.ndarray:
     x, y, z, w = q
     return np.array([
@@ -115,17 +120,18 @@ class BulletPinocchioMap:
     def read(self) -> tuple[np.ndarray, np.ndarray]:
         """Current ``(q, v)`` in Pinocchio's ordering."""
         p = self.p
-        q = np.zeros(self.model.nq)
-        v = np.zeros(self.model.nv)
+        q = np.empty(self.model.nq)
+        v = np.empty(self.model.nv)
         pos, orn = p.getBasePositionAndOrientation(self.body)
         lin, ang = p.getBaseVelocity(self.body)
-        world_from_com = pose_matrix(pos, orn)
-        world_from_link = world_from_com @ self.base_com_from_link
-        R = world_from_link[:3, :3]
-        q[:3] = world_from_link[:3, 3]
+        R_com = _quat_to_matrix(orn)
+        T = self.base_com_from_link
+        R = R_com @ T[:3, :3]
+        offset = R_com @ T[:3, 3]  # link origin - COM, world
+        q[:3] = np.asarray(pos) + offset
         q[3:7] = pin.Quaternion(R).coeffs()  # xyzw
         w = np.asarray(ang)
-        v_origin = np.asarray(lin) + np.cross(w, q[:3] - np.asarray(pos))
+        v_origin = np.asarray(lin) + _cross(w, offset)
         v[:3] = R.T @ v_origin
         v[3:6] = R.T @ w
         if self.scalar:
@@ -154,7 +160,7 @@ class BulletPinocchioMap:
         com_quat = pin.Quaternion(world_from_com[:3, :3]).coeffs()
         p.resetBasePositionAndOrientation(self.body, world_from_com[:3, 3], com_quat)
         w = R @ v[3:6]
-        v_com = R @ v[:3] + np.cross(w, world_from_com[:3, 3] - q[:3])
+        v_com = R @ v[:3] + _cross(w, world_from_com[:3, 3] - q[:3])
         p.resetBaseVelocity(self.body, v_com, w)
         for j in self.scalar:
             p.resetJointState(self.body, j.bullet, q[j.idx_q], v[j.idx_v])
