@@ -21,7 +21,16 @@ from perception import (
 )
 from perception.calibration import calibration_noise_errors, summarize
 from perception.heightmap import reduce_cells, terrain_gradient
-from perception.synthetic import Box, body_pose, flat, look_at_pose, pothole, render_depth, step, terrain_height
+from perception.synthetic import (
+    Box,
+    body_pose,
+    flat,
+    look_at_pose,
+    pothole,
+    render_depth,
+    step,
+    terrain_height,
+)
 
 CAM = PinholeCamera.from_fov(64, 48, 60.0, 0.05, 5.0)
 EXTR = Extrinsics.forward_looking(np.deg2rad(50.0), (0.1, 0.0, 0.0))
@@ -329,8 +338,8 @@ def test_body_pose_as_position_quaternion_gives_same_map():
 
 def test_fusion_keeps_cells_the_new_image_does_not_see():
     boxes = step(1.0, 0.05)
-    planner = FootholdPlanner(FootholdPlannerConfig(height_map=HeightMapConfig(extent=(2.0, 1.2), offset=(0.5, 0.0),
-                                                                              fill_distance=0.0)))
+    grid = HeightMapConfig(extent=(2.0, 1.2), offset=(0.5, 0.0), fill_distance=0.0)
+    planner = FootholdPlanner(FootholdPlannerConfig(height_map=grid))
     first = planner.update(_depth(boxes), CAM, EXTR, POSE).height_map
     pose2 = body_pose((0.3, 0.0, 1.0))  # walked 0.3 m: the camera no longer sees x < ~0.58 m
     fresh = FootholdPlanner(planner.config).update(_depth(boxes, pose=pose2), CAM, EXTR, pose2).height_map
