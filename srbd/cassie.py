@@ -6,12 +6,16 @@ its name and, at the all-zero joint configuration with the pelvis at its SDF pos
 pose (see :meth:`Cassie.sdf_zero_configuration`). The closed chains of the SDF become:
 
 * **Achilles rod** (hip-pitch -> rod -> heel spring): the SDF has a ball at the hip and a revolute at the
-  heel, which over-constrains the leg by several mm. Here the rod hangs from the hip-pitch link on a
-  spherical joint made of three revolute joints through one point (``<side>-achilles-ball-1/2/3`` with
-  two massless intermediate links; ``-3`` spins the rod about the ball-to-heel line, a motion that moves
-  nothing but the rod's tiny axial inertia), and the heel end is closed by a *point* constraint to the
-  heel-spring link (:class:`LoopConstraint`, a ball at both ends; that closes exactly, as in MuJoCo
-  Menagerie). The ball centre is the SDF rod-link origin (36 µm from the SDF ball-joint pose).
+  heel, which over-constrains the leg by several mm. Here the heel end is closed by a *point* constraint
+  to the heel-spring link (:class:`LoopConstraint`), i.e. a ball at both ends, which closes exactly (as in
+  MuJoCo Menagerie). A ball-ball rod has one idle DoF, its spin about the ball-to-heel line, which moves
+  nothing but the rod's axial inertia (4e-6 kg·m²) and, left free, drifts without bound in PyBullet. So the
+  hip end is a *universal* joint: two revolute joints through the ball centre (``<side>-achilles-ball-1``
+  ≈ the sagittal swing, ``<side>-achilles-ball-2`` the lateral swing, both perpendicular to the
+  ball-to-heel line, one massless intermediate link ``<side>-achilles-ball-link-1``). The heel point lies
+  on the removed spin axis, so the closure is the same as with a ball, with no redundant constraint rows:
+  per leg, tarsus + 2 rod angles are fixed by the 3 loop equations. The ball centre is the SDF rod-link
+  origin (36 µm from the SDF ball-joint pose).
 * **Plantar rod** (tarsus -> foot crank -> plantar rod -> foot): a parallelogram, so the foot angle equals
   the crank angle exactly. The foot joint ``<side>-foot-op`` is the actuated one (foot motor, gear 50) and
   the crank and plantar rod are *fixed* links on the tarsus, posed at the nominal standing foot angle
@@ -58,7 +62,7 @@ __all__ = [
     "DEFAULT_FOOT_SPREAD",
 ]
 
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 SDF_RELATIVE = "share/example-robot-data/robots/cassie_description/robots/cassie_v2.sdf"
 SIDES = ("left", "right")
 #: Actuated joint suffixes in order, with motor torque limits (N·m) and gear ratios (Agility's MuJoCo model).
@@ -263,14 +267,15 @@ def generate_urdf(sdf_path: Path | str, springs: str = "locked", primitive: bool
         revolute("roll-op", limits["roll-op"])
         revolute("yaw-op", limits["yaw-op"])
         revolute("pitch-op", limits["pitch-op"])
-        # achilles rod: spherical joint at the rod origin = three revolutes (axes in the rod frame)
+        # achilles rod: universal joint at the rod origin = two revolutes (axes in the rod frame); the
+        # spin about the ball->heel line (third axis) is left out, see the module docstring
         rod = L[f"{side}-achilles-rod"]
         heel_in_rod = sdf.joints[f"{side}-achilles-spring-joint"].pose.translation
         axes = _achilles_axes(heel_in_rod)
-        parents = [f"{side}-hip-pitch", f"{side}-achilles-ball-link-1", f"{side}-achilles-ball-link-2"]
-        children = [f"{side}-achilles-ball-link-1", f"{side}-achilles-ball-link-2", rod.name]
-        origins = [rel(f"{side}-hip-pitch", rod.pose), pin.SE3.Identity(), pin.SE3.Identity()]
-        for k in range(3):
+        parents = [f"{side}-hip-pitch", f"{side}-achilles-ball-link-1"]
+        children = [f"{side}-achilles-ball-link-1", rod.name]
+        origins = [rel(f"{side}-hip-pitch", rod.pose), pin.SE3.Identity()]
+        for k in range(2):
             _link_elem(robot, children[k], sdf, primitive)
             _joint_elem(robot, f"{side}-achilles-ball-{k + 1}", "revolute", parents[k], children[k],
                         origins[k], axes[k])
@@ -429,8 +434,9 @@ class Cassie:
                                         "foot-op", "achilles-ball-1", "achilles-ball-2")]
 
     def close_loops(self, q: np.ndarray, tol: float = 1e-10) -> np.ndarray:
-        """Copy of ``q`` with the passive tarsus and achilles-ball joints (spin ``-3`` kept) solved so that
-        the loops close (every other coordinate held). Raises RuntimeError if it cannot (error > 1e-6 m)."""
+        """Copy of ``q`` with the passive tarsus and achilles-ball joints solved so that the loops close
+        (every other coordinate held; joint limits not enforced). Raises RuntimeError if it cannot
+        (error > 1e-6 m)."""
         q = np.array(q, dtype=float)
         idx = [self.joint_q_index(f"{s}-{j}") for s in SIDES
                for j in ("shin-tarsus-joint", "achilles-ball-1", "achilles-ball-2")]
@@ -452,7 +458,7 @@ class Cassie:
         """(nq,) pose standing on flat ground z = 0: pelvis level (identity orientation) at ``height`` m,
         both feet flat (toe and heel contact points at z = 0, foot yaw 0) with their centres (toe-heel
         midpoints) at y = ±``foot_spread``/2 m, both feet at the same x, CoM above the feet midpoint which
-        is the world origin, loops closed (< 1e-6 m), hip yaw, achilles spin and springs zero.
+        is the world origin, loops closed (< 1e-6 m), springs at zero deflection.
         Defaults: 0.95 m, 0.27 m (the hip-roll joints are 0.27 m apart). Cached per argument pair."""
         height, foot_spread = float(height), float(foot_spread)
         if not (0.5 <= height <= 1.1):

@@ -239,7 +239,7 @@ def test_actuators_and_springs(cassie, cassie_free):
     assert cassie.springs == {}
     sdf_springs = (("knee-shin-joint", (1500.0, 0.1)), ("tarsus-spring-joint", (1250.0, 0.0)))
     assert cassie_free.springs == {f"{s}-{n}": v for s in SIDES for n, v in sdf_springs}
-    assert cassie.model.nq == 25 and cassie_free.model.nq == 29
+    assert cassie.model.nq == 23 and cassie_free.model.nq == 27
     assert set(cassie.passive_joints).isdisjoint(cassie.actuated_joints)
     assert len(cassie.passive_joints) + 10 + 1 == cassie.model.njoints - 1
     with pytest.raises(ValueError, match="springs"):
