@@ -420,6 +420,25 @@ class Cassie:
         d = self._fk(q)
         return {k: d.oMf[self.frame_id(link)].act(p) for k, (link, p) in self.contact_points.items()}
 
+    def point_jacobian(self, q: np.ndarray, frame: str) -> np.ndarray:
+        """(3, nv) Jacobian of the world position of ``frame``'s origin: ``d(position)/dt = J v``.
+        The model has an operational frame at every contact point (``"left_toe"``, ..., the keys of
+        :attr:`contact_points`) and at both ends of every loop (``"<loop name>-a"``, ``"<loop name>-b"``)."""
+        q = np.asarray(q, dtype=float)
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id(frame), pin.LOCAL_WORLD_ALIGNED)
+        return J[:3].copy()
+
+    def contact_jacobian(self, q: np.ndarray, names=None) -> np.ndarray:
+        """(3k, nv) stacked :meth:`point_jacobian` of contact points ``names`` (default: all four, in the
+        order of :attr:`contact_points`)."""
+        names = list(self.contact_points) if names is None else list(names)
+        return np.vstack([self.point_jacobian(q, n) for n in names])
+
+    def loop_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """(3 n_loops, nv) Jacobian of :meth:`loop_residual` (raveled): loops stay closed iff ``J v = 0``."""
+        return np.vstack([self.point_jacobian(q, f"{c.name}-a") - self.point_jacobian(q, f"{c.name}-b")
+                          for c in self.loops])
+
     def sdf_zero_configuration(self) -> np.ndarray:
         """q at which every frame named after an SDF link sits at its SDF model-frame pose: the pelvis at
         its SDF pose, all joints zero. Not physically consistent (feet outside their joint range)."""
@@ -557,6 +576,15 @@ def _load(springs: str, sdf_path: Path, cache_dir: Path | None) -> Cassie:
         rod, spring = sdf.links[j.child], sdf.links[j.parent]
         loops.append(LoopConstraint(f"{side}-achilles", rod.name, rod.pose.inverse().act(heel_w),
                                     spring.name, spring.pose.inverse().act(heel_w)))
+    contacts = _contact_points(sdf)
+    points = [(k, link, p) for k, (link, p) in contacts.items()]
+    for c in loops:
+        points += [(f"{c.name}-a", c.link_a, c.point_a), (f"{c.name}-b", c.link_b, c.point_b)]
+    for name, link, p in points:  # operational frames for Jacobians
+        parent = model.frames[model.getFrameId(link)]
+        placement = parent.placement * pin.SE3(np.eye(3), np.asarray(p, dtype=float))
+        model.addFrame(pin.Frame(name, parent.parentJoint, model.getFrameId(link), placement,
+                                 pin.FrameType.OP_FRAME))
     actuated = tuple(f"{s}-{a}" for s in SIDES for a in _ACTUATED)
     gears = np.array(_GEARS * 2)
     limits = np.array(_MOTOR_LIMITS * 2) * gears
@@ -568,7 +596,7 @@ def _load(springs: str, sdf_path: Path, cache_dir: Path | None) -> Cassie:
     for a in (limits, gears):
         a.setflags(write=False)
     return Cassie(model=model, urdf_path=urdf, urdf_primitive_path=urdf_prim, sdf_path=sdf_path,
-                  spring_mode=springs, loops=tuple(loops), contact_points=_contact_points(sdf),
+                  spring_mode=springs, loops=tuple(loops), contact_points=contacts,
                   actuated_joints=actuated, torque_limits=limits, gear_ratios=gears, springs=springs_present,
                   spring_parameters=spring_params, passive_joints=passive, urdf_generation_time=t_gen)
 

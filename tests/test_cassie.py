@@ -229,6 +229,29 @@ def test_loops_close_across_knee_range(cassie, standing, side):
 
 
 # ------------------------------------------------------------------------------------- interface
+def test_jacobians_match_finite_differences(cassie):
+    rng = np.random.default_rng(7)
+    m = cassie.model
+    for _ in range(3):
+        q = _random_q(m, rng)
+        v = rng.normal(size=m.nv)
+        h = 1e-6
+        qp, qm = pin.integrate(m, q, h * v), pin.integrate(m, q, -h * v)
+        cp, cm = cassie.contact_positions(qp), cassie.contact_positions(qm)
+        fd = np.concatenate([(cp[k] - cm[k]) / (2 * h) for k in cassie.contact_points])
+        np.testing.assert_allclose(cassie.contact_jacobian(q) @ v, fd, atol=1e-6)
+        fd_loop = (cassie.loop_residual(qp) - cassie.loop_residual(qm)).ravel() / (2 * h)
+        np.testing.assert_allclose(cassie.loop_jacobian(q) @ v, fd_loop, atol=1e-6)
+    # at a closed pose, moving along the loop Jacobian's null space keeps the loops closed (2nd order)
+    q = cassie.standing_configuration()
+    J = cassie.loop_jacobian(q)
+    null = np.linalg.svd(J)[2][J.shape[0]:]
+    assert np.linalg.matrix_rank(J) == J.shape[0]  # universal joint: no redundant loop rows
+    dq = null.T @ rng.normal(size=null.shape[0])
+    dq *= 1e-3 / np.linalg.norm(dq)
+    assert cassie.loop_error(pin.integrate(m, q, dq)).max() < 1e-5
+
+
 def test_actuators_and_springs(cassie, cassie_free):
     assert cassie.actuated_joints == tuple(f"{s}-{j}" for s in SIDES for j in
                                            ("roll-op", "yaw-op", "pitch-op", "knee-op", "foot-op"))
