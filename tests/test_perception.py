@@ -428,3 +428,27 @@ def test_look_at_pose_is_optical():
     np.testing.assert_allclose(T[:3, 0], [0, -1, 0], atol=1e-12)
     np.testing.assert_allclose(T[:3, 1], [0, 0, -1], atol=1e-12)
     assert isinstance(Box((0, 0, 0), (1, 1, 1)).center, np.ndarray)
+
+
+# -- the experiment ----------------------------------------------------------------------------------------
+
+
+def test_calibration_noise_experiment_quick_is_reproducible(tmp_path):
+    pytest.importorskip("pybullet")
+    import json
+
+    from srbd.experiments import calibration_noise as exp
+    from srbd.experiments.common import to_jsonable
+
+    rec = exp.main(["--quick", "--out", str(tmp_path / "a"), "--no-progress", "--seed", "3"])
+    m = rec["metrics"]
+    assert m["image_source"] == "sim"
+    assert (tmp_path / "a" / "calibration_noise.png").exists()
+    assert json.loads((tmp_path / "a" / "calibration_noise.json").read_text())["seed"] == 3
+    assert m["render_vs_analytic_depth_median_err_m"] < 1e-4  # the sim's camera sees the terrain we built
+    assert m["heightmap_median_abs_err_m"] < 1e-3
+    for kind in ("translation", "rotation"):
+        med = np.asarray(m[kind]["median_m"])
+        assert med[0] == 0.0 and np.all(np.diff(med) > 0)
+    again = exp.main(["--quick", "--out", str(tmp_path / "b"), "--no-progress", "--seed", "3"])["metrics"]
+    assert to_jsonable(again) == to_jsonable(m)

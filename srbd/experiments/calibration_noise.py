@@ -34,6 +34,9 @@ from perception.transforms import transform_points  # noqa: E402
 from srbd.experiments.common import experiment_main  # noqa: E402
 
 NAME = "calibration_noise"
+#: ``sim``: sim.CassieSim's pelvis camera over the terrain, the robot standing (its own legs may be in view);
+#: ``pybullet``: the terrain alone in a bare PyBullet scene; ``analytic``: numpy ray casting (no PyBullet).
+RENDERERS = ("sim", "pybullet", "analytic")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,11 +54,11 @@ class Config:
     variances: tuple[float, ...] = (0.0, 0.001, 0.002, 0.003, 0.004, 0.005, 0.006, 0.007, 0.008, 0.009, 0.01)
     samples: int = 400
     check_std: float = 0.02
-    renderer: str = "pybullet"
+    renderer: str = "sim"
 
     def __post_init__(self):
-        if self.renderer not in ("pybullet", "analytic"):
-            raise ValueError(f"renderer must be 'pybullet' or 'analytic', got {self.renderer!r}")
+        if self.renderer not in RENDERERS:
+            raise ValueError(f"renderer must be one of {RENDERERS}, got {self.renderer!r}")
         if self.samples < 1 or len(self.variances) < 2 or min(self.variances) < 0:
             raise ValueError("need samples >= 1 and at least two non-negative variances")
         if len(self.camera_offset) != 3:
@@ -73,6 +76,28 @@ def terrain() -> tuple[Box, ...]:
         Box((1.4, -0.6, 0.0), (1.7, -0.3, 0.25)),
         Box((1.8, 0.2, 0.0), (2.1, 0.6, 0.15)),
     )
+
+
+def sim_terrain(boxes):
+    """The same terrain as a :class:`sim.terrain.Terrain` (plane = lowest box top; boxes clipped to 20 m)."""
+    from sim.terrain import Terrain
+
+    tops = [b.hi[2] for b in boxes]
+    floor = int(np.argmin(tops))
+    rows = [(max(b.lo[0], -20.0), min(b.hi[0], 20.0), max(b.lo[1], -20.0), min(b.hi[1], 20.0), b.hi[2])
+            for i, b in enumerate(boxes) if i != floor]
+    return Terrain(plane_height=float(tops[floor]), boxes=np.array(rows).reshape(-1, 5),
+                   name="calibration_noise")
+
+
+def render_sim_depth(camera: PinholeCamera, extrinsics: Extrinsics, boxes):
+    """(depth, world_from_pelvis) from ``sim.CassieSim.depth_image()``, Cassie standing at the origin."""
+    from sim import CassieSim, SimConfig
+
+    with CassieSim(sim_terrain(boxes), config=SimConfig(camera=camera, camera_extrinsics=extrinsics)) as s:
+        s.reset()
+        frame = s.depth_image()
+    return frame.depth, frame.world_from_pelvis
 
 
 def render_pybullet_depth(camera: PinholeCamera, world_from_camera: np.ndarray, boxes) -> np.ndarray:
@@ -102,14 +127,18 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     rng = np.random.default_rng(seed)
     camera = PinholeCamera.from_fov(config.width, config.height, config.fov_y_deg, config.near, config.far)
     extrinsics = Extrinsics.forward_looking(np.deg2rad(config.camera_pitch_down_deg), config.camera_offset)
-    pose = body_pose((0.0, 0.0, config.pelvis_height))
-    world_from_camera = pose @ extrinsics.matrix()
     boxes = terrain()
-    if config.renderer == "pybullet":
-        depth = render_pybullet_depth(camera, world_from_camera, boxes)
+    if config.renderer == "sim":  # the pelvis pose is the standing robot's, not config.pelvis_height
+        depth, pose = render_sim_depth(camera, extrinsics, boxes)
+        world_from_camera = pose @ extrinsics.matrix()
     else:
-        depth = render_depth(camera, world_from_camera, boxes)
-    analytic = render_depth(camera, world_from_camera, boxes)
+        pose = body_pose((0.0, 0.0, config.pelvis_height))
+        world_from_camera = pose @ extrinsics.matrix()
+        if config.renderer == "pybullet":
+            depth = render_pybullet_depth(camera, world_from_camera, boxes)
+        else:
+            depth = render_depth(camera, world_from_camera, boxes)
+    analytic = render_depth(camera, world_from_camera, boxes)  # terrain only (no robot)
     valid = depth < camera.far * (1 - 1e-6)
     points_cam = camera.rays()[valid] * depth[valid][:, None]
 
@@ -155,7 +184,10 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "image_source": config.renderer,
         "points": int(len(points_cam)),
         "mean_point_range_m": float(np.linalg.norm(points_cam, axis=1).mean()),
+        "pelvis_height_m": float(pose[2, 3]),
+        "render_vs_analytic_depth_median_err_m": float(np.median(np.abs(depth - analytic))),
         "render_vs_analytic_depth_max_err_m": float(np.abs(depth - analytic).max()),
+        "pixels_differing_from_terrain_over_1cm": int(np.sum(np.abs(depth - analytic) > 0.01)),
         "variances": variances,
         "translation": rows("translation"),
         "rotation": rows("rotation"),
