@@ -478,7 +478,8 @@ class Cassie:
         both feet flat (toe and heel contact points at z = 0, foot yaw 0) with their centres (toe-heel
         midpoints) at y = ±``foot_spread``/2 m, both feet at the same x, CoM above the feet midpoint which
         is the world origin, loops closed (< 1e-6 m), springs at zero deflection.
-        Defaults: 0.95 m, 0.27 m (the hip-roll joints are 0.27 m apart). Cached per argument pair."""
+        All joints within their limits (RuntimeError if no such pose). Defaults: 0.95 m, 0.27 m (the
+        hip-roll joints are 0.27 m apart). Cached per argument pair."""
         height, foot_spread = float(height), float(foot_spread)
         if not (0.5 <= height <= 1.1):
             raise ValueError(f"height must be in [0.5, 1.1] m, got {height}")
@@ -520,12 +521,16 @@ class Cassie:
             r.append([mid["left"][0] - mid["right"][0], 0.5 * (mid["left"][0] + mid["right"][0]), com[0]])
             return np.concatenate([np.ravel(v) for v in r])
 
-        sol = least_squares(res, x0, xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
+        lo = np.r_[m.lowerPositionLimit[idx], -1.0]
+        hi = np.r_[m.upperPositionLimit[idx], 1.0]
+        sol = least_squares(res, np.clip(x0, lo, hi), bounds=(lo, hi), xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                            max_nfev=2000)
         q = unpack(sol.x)
         err = self.loop_error(q).max()
         if err > 1e-6 or np.abs(sol.fun).max() > 1e-6:
-            raise RuntimeError(f"standing_configuration({height}, {foot_spread}) did not converge: loop "
-                               f"error {err:.3g} m, max residual {np.abs(sol.fun).max():.3g}")
+            raise RuntimeError(f"standing_configuration(height={height}, foot_spread={foot_spread}): no pose "
+                               f"within the joint limits (loop error {err:.3g} m, max residual "
+                               f"{np.abs(sol.fun).max():.3g})")
         self._cache[key] = q
         return q.copy()
 

@@ -269,6 +269,10 @@ def test_actuators_and_springs(cassie, cassie_free):
         load_cassie(springs="loose")
     with pytest.raises(ValueError, match="no frame"):
         cassie.frame_id("left-toe")
+    with pytest.raises(ValueError, match="height"):
+        cassie.standing_configuration(height=2.0)
+    with pytest.raises(ValueError, match="shape"):
+        cassie.loop_error(np.zeros(5))
 
 
 def test_free_springs_model_matches_locked_at_zero_deflection(cassie, cassie_free):
@@ -368,6 +372,17 @@ def _bullet_set(p, cid, robot, cassie, q):
         else:
             assert ji[2] == p.JOINT_FIXED
     return links
+
+
+def test_mesh_urdf_loads_in_pybullet_and_pinocchio(bullet, cassie, sdf):
+    p, cid = bullet
+    robot = p.loadURDF(str(cassie.urdf_path), flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
+    try:
+        assert len(p.getVisualShapeData(robot, physicsClientId=cid)) == len(sdf.links)
+    finally:
+        p.removeBody(robot, physicsClientId=cid)
+    geom = pin.buildGeomFromUrdf(cassie.model, str(cassie.urdf_path), pin.GeometryType.VISUAL)
+    assert geom.ngeoms == sum(len(link.visuals) for link in sdf.links.values())
 
 
 @pytest.mark.parametrize("springs", ["locked", "free"])
