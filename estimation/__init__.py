@@ -1,1 +1,21 @@
-"""estimation package."""
+"""Online ridge least-squares residual dynamics (DESIGN.md §3): numpy only, no simulator or robot library."""
+
+from estimation.residual import (
+    IMPACT_HANDLING,
+    SPARSE_PATTERN,
+    STRUCTURES,
+    ResidualEstimator,
+    ResidualEstimatorConfig,
+    residual_label,
+    sparsity_pattern,
+)
+
+__all__ = [
+    "IMPACT_HANDLING",
+    "SPARSE_PATTERN",
+    "STRUCTURES",
+    "ResidualEstimator",
+    "ResidualEstimatorConfig",
+    "residual_label",
+    "sparsity_pattern",
+]

@@ -1,0 +1,234 @@
+"""Per-sample cost of the sliding-window residual estimator vs refitting the window every sample.
+
+``estimator_benchmark()`` times ``add`` + ``estimate`` of :class:`estimation.ResidualEstimator` (rank-1
+normal-equation updates, lazy Cholesky solve) for each window and structure, side by side with batch refits
+of the same window every sample: ``numpy.linalg.lstsq`` on the ridge-augmented data, and the batch normal
+equations ``Z^T W Z + ridge I`` solved by ``scipy.linalg.cho_factor/cho_solve``; and, as the strictest batch
+baseline, the estimator itself recomputing its normal equations from the buffer at every sample
+(``refactor_every=1``: same validation, same LAPACK solve, only the O(N d^2) product added). All validate the
+sample and compute its label the same way and return the same estimate (checked: ``max_rel_diff``).
+Numbers, not tests.
+
+    python -m estimation.benchmark [--samples 2000] [--windows 140 200 1000] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import platform
+import time
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from estimation.residual import NR, NU, NX, NZ, ResidualEstimator, _chk, sparsity_pattern
+
+METHODS = ("incremental", "refit_same_solver", "normal", "lstsq")
+
+
+class _BatchRefit:
+    """Circular buffer of (z, y, w) and a full refit of the window on every estimate()."""
+
+    def __init__(self, structure: str, window: int, ridge: float, method: str):
+        self.method, self.ridge, self.window = method, ridge, window
+        self.Z = np.zeros((window, NZ))
+        self.Y = np.zeros((window, NX))
+        self.w = np.zeros(window)
+        self.n = 0
+        pattern = sparsity_pattern(structure)
+        groups: dict[tuple[int, ...], list[int]] = {}
+        for i in range(NX):
+            groups.setdefault(tuple(np.flatnonzero(pattern[i])), []).append(i)
+        self.blocks = [(np.array(f), np.array(rows)) for f, rows in groups.items()]
+        self.dense = len(self.blocks) == 1
+        self.ridge_rows = np.sqrt(ridge) * np.eye(NZ)
+        self.zero_rows = np.zeros((NZ, NX))
+
+    def add(self, x, r, u, xdot, A, B, b, weight=1.0):
+        z = np.concatenate([_chk("x", x, (NX,)), _chk("r", r, (NR,)), _chk("u", u, (NU,)), [1.0]])
+        A, B, b = _chk("A", A, (NX, 15)), _chk("B", B, (NX, NU)), _chk("b", b, (NX,))
+        y = _chk("xdot", xdot, (NX,)) - (A @ z[:15] + B @ z[15:20] + b)
+        if not (np.isfinite(z).all() and np.isfinite(y).all() and np.isfinite(A).all()
+                and np.isfinite(B).all() and np.isfinite(b).all()):
+            raise ValueError("non-finite sample")
+        slot = self.n % self.window
+        self.Z[slot], self.Y[slot], self.w[slot] = z, y, weight
+        self.n += 1
+
+    def estimate(self):
+        Z, Y, w = self.Z, self.Y, self.w
+        W = np.zeros((NX, NZ))
+        if self.method == "lstsq":
+            sw = np.sqrt(w)[:, None]
+            Za = np.vstack([sw * Z, self.ridge_rows])
+            Ya = np.vstack([sw * Y, self.zero_rows])
+            for f, rows in self.blocks:
+                W[np.ix_(rows, f)] = np.linalg.lstsq(Za[:, f], Ya[:, rows], rcond=None)[0].T
+        else:
+            Zw = Z * w[:, None]
+            G = Zw.T @ Z
+            G[np.diag_indices(NZ)] += self.ridge
+            H = Zw.T @ Y
+            for f, rows in self.blocks:
+                if self.dense:
+                    W[:] = cho_solve(cho_factor(G, check_finite=False), H, check_finite=False).T
+                else:
+                    c = cho_factor(G[np.ix_(f, f)], check_finite=False)
+                    W[np.ix_(rows, f)] = cho_solve(c, H[np.ix_(f, rows)], check_finite=False).T
+        return W[:, :15], W[:, 15:20], W[:, 20]
+
+
+def _synthetic(rng: np.random.Generator, n: int):
+    """Nominal model and n samples at SRBD-like magnitudes (forces ~ m g, 1 % impact spikes x10)."""
+    A, B, b = rng.standard_normal((NX, 15)), rng.standard_normal((NX, NU)), rng.standard_normal(NX)
+    X = rng.standard_normal((n, NX)) * np.r_[0.1, 0.1, 1.0, 0.1, 0.1, 0.1, 0.5, 0.5, 0.5, 1, 1, 1]
+    R = rng.standard_normal((n, NR)) * 0.2
+    U = rng.standard_normal((n, NU)) * np.r_[30, 30, 50, 5, 5] + np.r_[0, 0, 320, 0, 0]
+    U[rng.random(n) < 0.01] *= 10.0
+    W_true = 0.05 * rng.standard_normal((NX, NZ))
+    Zf = np.hstack([X, R, U, np.ones((n, 1))])
+    Xdot = Zf @ (np.hstack([A, B, b[:, None]]) + W_true).T + 0.1 * rng.standard_normal((n, NX))
+    return (A, B, b), X, R, U, Xdot
+
+
+def _time(est, data, nominal, start: int, count: int):
+    """Per-sample ns of add, and of add + estimate, for samples start..start+count (after warm-up)."""
+    A, B, b = nominal
+    X, R, U, Xdot = data
+    t_add = np.empty(count, dtype=np.int64)
+    t_all = np.empty(count, dtype=np.int64)
+    clock = time.perf_counter_ns
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        for i in range(count):
+            k = start + i
+            t0 = clock()
+            est.add(X[k], R[k], U[k], Xdot[k], A, B, b)
+            t1 = clock()
+            est.estimate()
+            t2 = clock()
+            t_add[i] = t1 - t0
+            t_all[i] = t2 - t0
+    finally:
+        if gc_was:
+            gc.enable()
+    return t_add / 1e3, t_all / 1e3
+
+
+def estimator_benchmark(windows=(140, 200, 1000), structures=("dense", "sparse"), samples: int = 2000,
+                        baseline_samples: int = 300, ridge: float = 0.2, seed: int = 0) -> dict:
+    """Median / p99 microseconds per sample of add + estimate for the incremental estimator and both refits.
+
+    Returns a JSON-able dict: ``rows`` (one per structure, window, method), ``summary`` per structure and
+    window (medians, speed-ups, agreement of the three estimates), ``targets`` (DESIGN §6) and the settings.
+    """
+    rng = np.random.default_rng(seed)
+    rows, summary = [], {}
+    for structure in structures:
+        for window in windows:
+            window = int(window)
+            n_total = window + max(samples, baseline_samples)
+            nominal, X, R, U, Xdot = _synthetic(rng, n_total)
+            data = (X, R, U, Xdot)
+            estimators = {
+                "incremental": ResidualEstimator(structure, window=window, ridge=ridge),
+                "refit_same_solver": ResidualEstimator(structure, window=window, ridge=ridge,
+                                                       refactor_every=1),
+                "normal": _BatchRefit(structure, window, ridge, "normal"),
+                "lstsq": _BatchRefit(structure, window, ridge, "lstsq"),
+            }
+            results = {}
+            for method, est in estimators.items():
+                for k in range(window):  # fill the window (untimed)
+                    est.add(X[k], R[k], U[k], Xdot[k], *nominal)
+                count = samples if method == "incremental" else baseline_samples
+                t_add, t_all = _time(est, data, nominal, window, count)
+                # bring every estimator to the same last sample for the agreement check
+                for k in range(window + count, window + max(samples, baseline_samples)):
+                    est.add(X[k], R[k], U[k], Xdot[k], *nominal)
+                W = np.hstack([est.estimate()[0], est.estimate()[1], est.estimate()[2][:, None]])
+                results[method] = W
+                row = {
+                    "structure": structure, "window": window, "method": method, "samples": count,
+                    "median_us": float(np.median(t_all)), "p99_us": float(np.percentile(t_all, 99)),
+                    "mean_us": float(np.mean(t_all)), "max_us": float(np.max(t_all)),
+                    "add_median_us": float(np.median(t_add)),
+                }
+                rows.append(row)
+            mine = rows[-len(estimators):]
+            med = {r["method"]: r["median_us"] for r in mine}
+            ref = results["lstsq"]
+            summary[f"{structure}/N={window}"] = {
+                "incremental_median_us": med["incremental"],
+                "incremental_p99_us": mine[0]["p99_us"],
+                "incremental_add_median_us": mine[0]["add_median_us"],
+                "refit_same_solver_median_us": med["refit_same_solver"],
+                "normal_median_us": med["normal"],
+                "lstsq_median_us": med["lstsq"],
+                "speedup_vs_lstsq": med["lstsq"] / med["incremental"],
+                "speedup_vs_normal": med["normal"] / med["incremental"],
+                "speedup_vs_refit_same_solver": med["refit_same_solver"] / med["incremental"],
+                "max_rel_diff": float(max(np.linalg.norm(results[m] - ref) / np.linalg.norm(ref)
+                                          for m in ("incremental", "refit_same_solver", "normal"))),
+            }
+    inc = [s["incremental_median_us"] for s in summary.values()]
+    big = [s for k, s in summary.items() if k.endswith(f"N={max(windows)}")]
+    targets = {
+        "median_le_25us": bool(max(inc) <= 25.0),
+        "worst_median_us": float(max(inc)),
+        "ge_10x_vs_lstsq_at_largest_N": bool(all(s["speedup_vs_lstsq"] >= 10 for s in big)),
+        "never_slower_than_normal_refit": bool(all(
+            min(s["speedup_vs_normal"], s["speedup_vs_refit_same_solver"]) >= 1 for s in summary.values())),
+        "median_spread_over_N": {st: float(np.ptp([summary[f"{st}/N={w}"]["incremental_median_us"]
+                                                   for w in windows])) for st in structures},
+    }
+    return {
+        "rows": rows, "summary": summary, "targets": targets,
+        "settings": {"windows": [int(w) for w in windows], "structures": list(structures), "samples": samples,
+                     "baseline_samples": baseline_samples, "ridge": ridge, "seed": seed},
+        "platform": {"python": platform.python_version(), "numpy": np.__version__,
+                     "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"), "cpu_count": os.cpu_count()},
+    }
+
+
+def format_table(result: dict) -> str:
+    lines = [f"{'structure':9} {'N':>5} {'method':12} {'median us':>10} {'p99 us':>9} {'add-only us':>12}"]
+    for r in result["rows"]:
+        add = f"{r['add_median_us']:12.1f}" if r["method"] == "incremental" else " " * 12
+        lines.append(f"{r['structure']:9} {r['window']:5d} {r['method']:12} {r['median_us']:10.1f} "
+                     f"{r['p99_us']:9.1f} {add}")
+    lines.append("")
+    for key, s in result["summary"].items():
+        lines.append(f"{key:14} x{s['speedup_vs_lstsq']:6.1f} vs lstsq, "
+                     f"x{s['speedup_vs_normal']:5.2f} vs normal eq "
+                     f"(x{s['speedup_vs_refit_same_solver']:5.2f} vs same-solver refit), "
+                     f"estimates agree to {s['max_rel_diff']:.1e}")
+    lines.append(f"targets: {json.dumps(result['targets'])}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--windows", type=int, nargs="+", default=[140, 200, 1000])
+    parser.add_argument("--structures", nargs="+", default=["dense", "sparse"])
+    parser.add_argument("--samples", type=int, default=2000)
+    parser.add_argument("--baseline-samples", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=str, default=None, help="also write the result dict here")
+    args = parser.parse_args(argv)
+    result = estimator_benchmark(tuple(args.windows), tuple(args.structures), args.samples,
+                                 args.baseline_samples, seed=args.seed)
+    print(format_table(result))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(result, fh, indent=2)
+    return result
+
+
+if __name__ == "__main__":
+    main()
