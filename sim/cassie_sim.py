@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from typing import NamedTuple
 
 import numpy as np
@@ -178,6 +179,7 @@ class CassieSim:
         self.fall_time: float | None = None
         self.fall_reason = ""
         self.clip_count = 0
+        self.physics_wall_time = 0.0  # s of wall clock spent in stepSimulation (benchmarks)
         self.last_clipped = np.zeros(len(self.actuated), dtype=bool)
         self._push = np.zeros(3)
         self._push_until = -1.0
@@ -361,7 +363,9 @@ class CassieSim:
             push = self._push.copy()
             com_pos = p.getBasePositionAndOrientation(self.robot)[0]
             p.applyExternalForce(self.robot, -1, list(push), list(com_pos), pb.WORLD_FRAME)
+        t0 = time.perf_counter()
         p.stepSimulation()
+        self.physics_wall_time += time.perf_counter() - t0
         self.tick += 1
         self.time = self.tick * self.dt
         self._cache = {}
@@ -474,15 +478,15 @@ class CassieSim:
                 a[0] += f
                 a[1] += c[9] * np.asarray(c[5])
                 a[2] += c[9]
-        q = None
+        fk = False
         for foot in FEET:
             force, moment_pos, fn = acc[foot]
             if fn > 1e-9:
                 cop = moment_pos / fn
             else:
-                if q is None:
-                    q = self.map.read()[0]
-                    pin.framesForwardKinematics(self.model, self.data, q)
+                if not fk:
+                    pin.framesForwardKinematics(self.model, self.data, self.state()[0])
+                    fk = True
                 cop = np.mean([self.data.oMf[fid].act(pt) for fid, pt in self.foot_points[foot]], axis=0)
             out[foot] = FootContact(force, cop, bool(fn > self.config.contact_threshold))
         return out
