@@ -23,6 +23,7 @@ camera-frame points into the parent frame) whose camera axes are these optical a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -102,10 +103,16 @@ class PinholeCamera:
 
     def rays(self) -> np.ndarray:
         """(H, W, 3) camera-frame direction of every pixel, scaled so that its ``z`` is 1."""
+        return self._rays
+
+    @functools.cached_property
+    def _rays(self) -> np.ndarray:
         u = np.arange(self.width, dtype=float)
         v = np.arange(self.height, dtype=float)
         uu, vv = np.meshgrid(u, v)  # (H, W), uu varies along columns
-        return np.stack([(uu - self.cx) / self.fx, (vv - self.cy) / self.fy, np.ones_like(uu)], axis=-1)
+        rays = np.stack([(uu - self.cx) / self.fx, (vv - self.cy) / self.fy, np.ones_like(uu)], axis=-1)
+        rays.setflags(write=False)
+        return rays
 
     def deproject(self, depth: np.ndarray) -> np.ndarray:
         """(H*W, 3) camera-frame points (optical convention, row-major pixel order) of a (H, W) depth image.

@@ -129,6 +129,9 @@ class FootholdPlanner:
     def world_points(self, depth: np.ndarray, camera: PinholeCamera, extrinsics: Extrinsics,
                      body_pose) -> np.ndarray:
         """(N, 3) world points of the valid pixels of ``depth``; raises ValueError on bad input."""
+        return self._world_points(depth, camera, extrinsics, as_transform(body_pose))
+
+    def _world_points(self, depth, camera, extrinsics, world_from_body: np.ndarray) -> np.ndarray:
         if not isinstance(camera, PinholeCamera):
             raise ValueError(f"camera must be a PinholeCamera, got {type(camera).__name__}")
         if not isinstance(extrinsics, Extrinsics):
@@ -144,8 +147,7 @@ class FootholdPlanner:
             valid = np.isfinite(depth) & (depth >= lo) & (depth < hi)
         if not valid.any():
             raise ValueError(f"depth image has no finite depth in [{lo:.3g}, {hi:.3g}) m")
-        world_from_body = as_transform(body_pose)
-        points_cam = (camera.rays()[valid] * depth[valid][:, None])
+        points_cam = camera.rays()[valid] * depth[valid][:, None]
         return transform_points(world_from_body @ extrinsics.matrix(), points_cam)
 
     def update(self, depth: np.ndarray, camera: PinholeCamera, extrinsics: Extrinsics, body_pose,
@@ -156,8 +158,8 @@ class FootholdPlanner:
         reach is the leg-length range below the body. Returns the new snapshot."""
         if stance_foot_height is not None and not np.isfinite(stance_foot_height):
             raise ValueError(f"stance_foot_height must be finite or None, got {stance_foot_height}")
-        points = self.world_points(depth, camera, extrinsics, body_pose)
         T = as_transform(body_pose)
+        points = self._world_points(depth, camera, extrinsics, T)
         cfg = self.config.height_map
         yaw = np.arctan2(T[1, 0], T[0, 0])
         c, s = np.cos(yaw), np.sin(yaw)
@@ -212,9 +214,13 @@ class FootholdPlanner:
             return Foothold(np.array([xy[0], xy[1], np.nan]), False, "no_steppable", distance)
         return Foothold(np.array([target[0], target[1], hm.heights[ty, tx]]), True, "moved", distance)
 
-    def height(self, xy, default: float = np.nan) -> float | np.ndarray:
-        """Terrain height (m) at world ``xy`` ((2,) -> float, (N, 2) -> (N,)); ``default`` where unknown,
-        off the map or before the first update. Usable as the MPC's ground-height callable."""
+    def height(self, xy, y: float | None = None, default: float = np.nan) -> float | np.ndarray:
+        """Terrain height (m) of the map cell at world ``xy`` ((2,) -> float, (N, 2) -> (N,)), or at
+        ``(x, y)`` given as two floats (so ``ground_height=planner.height`` fits ``ocp.SrbdMpc.solve``);
+        ``default`` where unknown, off the map or before the first update (NaN: the MPC reports invalid
+        input; ``functools.partial(planner.height, default=h)`` falls back to ``h``)."""
+        if y is not None:
+            xy = (float(xy), float(y))
         xy = np.asarray(xy, dtype=float)
         single = xy.ndim == 1
         pts = xy.reshape(-1, 2)

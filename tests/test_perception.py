@@ -196,6 +196,8 @@ def test_flat_ground_heights_exact_and_query_returns_ground():
     np.testing.assert_allclose(planner.height(np.array([xy, xy])), ground, atol=1e-9)
     assert np.isnan(planner.height((50.0, 50.0)))
     assert planner.height((50.0, 50.0), default=-1.0) == -1.0
+    assert planner.height(float(xy[0]), float(xy[1])) == pytest.approx(ground, abs=1e-9)  # MPC's (x, y) form
+    assert FootholdPlanner().height(0.0, 0.0, default=0.5) == 0.5
 
 
 def test_step_heights_and_edge_not_steppable():
