@@ -27,6 +27,21 @@ pose (see :meth:`Cassie.sdf_zero_configuration`). The closed chains of the SDF b
   ``springs="locked"`` (default) makes them fixed joints at their spring reference (0); ``"free"`` makes
   them revolute joints whose stiffness/damping the simulator applies (:attr:`Cassie.springs`).
 
+Resulting model (``springs="locked"``): nq = 23, nv = 22: the free flyer, then per leg (left, then
+right) ``roll-op, yaw-op, pitch-op`` (actuated), ``achilles-ball-1, achilles-ball-2`` (passive),
+``knee-op`` (actuated), ``shin-tarsus-joint`` (passive, set by the achilles loop), ``foot-op``
+(actuated); ``"free"`` adds ``knee-shin-joint`` and ``tarsus-spring-joint`` per leg (nq = 27). Joint
+zero = the SDF's zero configuration (:meth:`Cassie.sdf_zero_configuration`; its feet are outside their
+joint range), so joint angles match the SDF's, not Agility's MuJoCo convention. Extra operational frames:
+``left_toe, left_heel, right_toe, right_heel`` (contact points) and ``left-achilles-a/-b``,
+``right-achilles-a/-b`` (loop points). Mass 32.94 kg; at the default standing pose (pelvis 0.95 m, feet
+0.27 m apart) the CoM is 0.829 m high.
+
+URDF details: massless links have an explicit zero ``<inertial>`` (PyBullet would otherwise default to
+1 kg); no ``<dynamics>`` damping is written (the simulator owns damping); velocity limits are a
+placeholder 30 rad/s; passive joints have effort limit 0; the right leg's SDF mesh scales (mirroring)
+are kept.
+
 The generated URDFs are cached in ``$SRBD_CACHE_DIR`` or ``$XDG_CACHE_HOME/srbd`` (``~/.cache/srbd``),
 named by a hash of the SDF bytes, the generator version and the options, so they are regenerated when
 any of these change. Mesh URIs (``model://...``) are written as absolute paths.
@@ -377,6 +392,19 @@ class Cassie:
         return self.model.joints[self._joint(name)].idx_v
 
     @property
+    def q_labels(self) -> tuple[str, ...]:
+        """(nq,) name of every configuration coordinate: ``base_x, base_y, base_z, base_qx, base_qy,
+        base_qz, base_qw``, then one joint name per 1-DoF joint."""
+        base = tuple(f"base_{c}" for c in ("x", "y", "z", "qx", "qy", "qz", "qw"))
+        return base + tuple(self.model.names[j] for j in range(2, self.model.njoints))
+
+    @property
+    def v_labels(self) -> tuple[str, ...]:
+        """(nv,) name of every velocity coordinate: ``base_vx..base_wz`` (pelvis frame), then joints."""
+        base = tuple(f"base_{c}" for c in ("vx", "vy", "vz", "wx", "wy", "wz"))
+        return base + tuple(self.model.names[j] for j in range(2, self.model.njoints))
+
+    @property
     def actuated_v_indices(self) -> np.ndarray:
         """(10,) indices in ``v`` of :attr:`actuated_joints`."""
         return np.array([self.joint_v_index(j) for j in self.actuated_joints])
@@ -563,6 +591,8 @@ def _contact_points(sdf: SdfModel) -> dict[str, tuple[str, np.ndarray]]:
         # at the flat standing pose, centre + axis * L/2 points backwards (checked by the tests)
         out[f"{side}_heel"] = (foot.name, centre + 0.5 * g.length * axis + g.radius * down)
         out[f"{side}_toe"] = (foot.name, centre - 0.5 * g.length * axis + g.radius * down)
+    for _, point in out.values():
+        point.setflags(write=False)
     return out
 
 

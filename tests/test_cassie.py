@@ -264,6 +264,9 @@ def test_actuators_and_springs(cassie, cassie_free):
     assert cassie_free.springs == {f"{s}-{n}": v for s in SIDES for n, v in sdf_springs}
     assert cassie.model.nq == 23 and cassie_free.model.nq == 27
     assert set(cassie.passive_joints).isdisjoint(cassie.actuated_joints)
+    assert len(cassie.q_labels) == cassie.model.nq and len(cassie.v_labels) == cassie.model.nv
+    for j in cassie.actuated_joints + cassie.passive_joints:
+        assert cassie.q_labels[cassie.joint_q_index(j)] == j and cassie.v_labels[cassie.joint_v_index(j)] == j
     assert len(cassie.passive_joints) + 10 + 1 == cassie.model.njoints - 1
     with pytest.raises(ValueError, match="springs"):
         load_cassie(springs="loose")
