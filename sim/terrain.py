@@ -19,7 +19,7 @@ import numpy as np
 __all__ = ["Terrain"]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class Terrain:
     """Ground plane at ``plane_height`` plus boxes ``(x_min, x_max, y_min, y_max, z_top)`` (m), rows of
     ``boxes`` (M, 5). ``name`` describes how it was made (saved with results)."""
@@ -133,6 +133,16 @@ class Terrain:
                 boxes.append((x0, min(x0 + block, region[1]), y0, min(y0 + block, region[3]), h))
         return cls(plane_height=0.0, boxes=np.array(boxes).reshape(-1, 5),
                    name=f"random_blocks(seed={seed}, max_height={max_height})", friction=friction)
+
+    @classmethod
+    def make(cls, kind: str = "flat", **kwargs) -> Terrain:
+        """Build a terrain by factory name (``"flat"``, ``"steps"``, ``"potholes"``, ``"random_blocks"``) with
+        that factory's keyword arguments: for configs and command lines."""
+        factories = {"flat": cls.flat, "steps": cls.steps, "potholes": cls.potholes,
+                     "random_blocks": cls.random_blocks}
+        if kind not in factories:
+            raise ValueError(f"unknown terrain kind {kind!r}; known: {sorted(factories)}")
+        return factories[kind](**kwargs)
 
     # ------------------------------------------------------------------ queries
     def height(self, x, y) -> np.ndarray:

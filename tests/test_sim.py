@@ -218,10 +218,10 @@ def test_depth_image_reads_box_height():
         x, y, z = world[hit].T
         on_top = (x > 0.6) & (x < 1.0) & (np.abs(y) < 0.35) & (z > 0.5 * h)
         assert on_top.sum() > 30
-        assert np.median(np.abs(z[on_top] - h)) < 0.003
+        assert np.median(np.abs(z[on_top] - h)) < 1e-3  # measured ~1e-7 m
         ground = (z < 0.5 * h) & ((x < 0.5) | (x > 1.1)) & (x > 0.2)
         assert ground.sum() > 30
-        assert np.median(np.abs(z[ground])) < 0.003
+        assert np.median(np.abs(z[ground])) < 1e-3
         # every hit point agrees with the terrain's ground truth, except edges and the robot itself
         err = np.abs(z - terrain.height(x, y))
         assert np.mean(err < 0.005) > 0.9
@@ -260,6 +260,9 @@ def test_terrain_factories_and_validation():
     with pytest.raises(ValueError):
         Terrain(boxes=np.array([[1.0, 0.0, 0.0, 1.0, 0.1]]))
     with pytest.raises(ValueError):
+        Terrain.make("lava")
+    np.testing.assert_array_equal(Terrain.make("random_blocks", seed=1).boxes, a.boxes)
+    with pytest.raises(ValueError):
         SimConfig(springs="loose")
     with pytest.raises(ValueError):
         SimConfig(fall_height=-1.0)
@@ -292,6 +295,21 @@ def test_free_springs_load_and_hang():
             s.step(np.zeros(10))
         q, v = s.state()
         assert np.all(np.isfinite(q)) and s.loop_errors().max() < 1e-3
+
+
+def test_gif_recorder(sim, tmp_path):
+    import imageio.v2 as imageio
+
+    from sim.video import GifRecorder
+
+    sim.reset()
+    rec = GifRecorder(sim, fps=20, width=80, height=60)
+    for _ in range(200):  # 0.1 s
+        sim.step(np.zeros(10))
+        rec.capture()
+    assert len(rec.frames) == 2
+    frames = imageio.mimread(rec.save(tmp_path / "a.gif"))
+    assert len(frames) == 2 and frames[0].shape[:2] == (60, 80)
 
 
 def test_benchmark_reports_rates():
