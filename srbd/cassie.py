@@ -53,6 +53,7 @@ import functools
 import hashlib
 import importlib.metadata
 import os
+import sys
 import tempfile
 import time
 import xml.etree.ElementTree as ET
@@ -118,15 +119,26 @@ class LoopConstraint:
 
 # ----------------------------------------------------------------------------------------------- SDF
 def find_cassie_sdf() -> Path:
-    """Path of ``cassie_v2.sdf`` in the installed example-robot-data distribution."""
+    """Path of ``cassie_v2.sdf``: ``$SRBD_CASSIE_SDF`` if set, else from the files of the installed
+    example-robot-data distribution (the pip/cmeel wheel), else under ``$CONDA_PREFIX``/``sys.prefix``
+    /``/opt/openrobots`` (conda, robotpkg installs)."""
+    if os.environ.get("SRBD_CASSIE_SDF"):
+        return Path(os.environ["SRBD_CASSIE_SDF"]).resolve()
     try:
         files = importlib.metadata.files("example-robot-data") or []
-    except importlib.metadata.PackageNotFoundError as exc:
-        raise SdfError("example-robot-data is not installed; cannot find cassie_v2.sdf") from exc
+    except importlib.metadata.PackageNotFoundError:
+        files = []
     for f in files:
         if str(f).replace("\\", "/").endswith(SDF_RELATIVE):
             return Path(f.locate()).resolve()
-    raise SdfError(f"example-robot-data is installed but has no {SDF_RELATIVE}")
+    prefixes = [os.environ.get("CONDA_PREFIX"), sys.prefix, "/opt/openrobots"]
+    searched = [Path(pre) / SDF_RELATIVE for pre in prefixes if pre]
+    for candidate in searched:
+        if candidate.is_file():
+            return candidate.resolve()
+    raise SdfError(f"cannot find cassie_v2.sdf: example-robot-data (pip package 'example-robot-data') is not "
+                   f"installed, or has no {SDF_RELATIVE}; also searched {[str(c) for c in searched]}; "
+                   "set SRBD_CASSIE_SDF to the file")
 
 
 def _resolve_mesh(uri: str, sdf_path: Path) -> Path:

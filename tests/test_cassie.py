@@ -298,6 +298,12 @@ def test_missing_sdf_names_the_file(tmp_path):
     assert issubclass(SdfError, ValueError)
 
 
+def test_sdf_override_by_environment(tmp_path, monkeypatch):
+    monkeypatch.setenv("SRBD_CASSIE_SDF", str(tmp_path / "elsewhere_cassie.sdf"))
+    with pytest.raises(SdfError, match="elsewhere_cassie.sdf"):
+        load_cassie(cache_dir=tmp_path)
+
+
 def test_corrupted_sdf_names_the_file(tmp_path):
     src = find_cassie_sdf().read_text()
     bad = tmp_path / "truncated_cassie.sdf"
