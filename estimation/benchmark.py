@@ -22,9 +22,11 @@ import platform
 import time
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import cho_factor, cho_solve, lapack
 
-from estimation.residual import NR, NU, NX, NZ, ResidualEstimator, _chk, sparsity_pattern
+from estimation.residual import NR, NU, NX, NZ, ResidualEstimator, _chk, _posv, sparsity_pattern
+
+_potrs = lapack.get_lapack_funcs("potrs", dtype=np.float64)
 
 METHODS = ("incremental", "refit_same_solver", "normal", "lstsq")
 
@@ -79,6 +81,45 @@ class _BatchRefit:
                     c = cho_factor(G[np.ix_(f, f)], check_finite=False)
                     W[np.ix_(rows, f)] = cho_solve(c, H[np.ix_(f, rows)], check_finite=False).T
         return W[:, :15], W[:, 15:20], W[:, 20]
+
+
+def _cholesky_rank1(L: np.ndarray, x: np.ndarray, sign: float) -> None:
+    """In-place rank-1 update (sign=+1) or downdate (-1) of the lower Cholesky factor L (textbook, numpy)."""
+    x = x.copy()
+    n = len(x)
+    for k in range(n):
+        r = np.sqrt(L[k, k] ** 2 + sign * x[k] ** 2)
+        c, s = r / L[k, k], x[k] / L[k, k]
+        L[k, k] = r
+        L[k + 1:, k] = (L[k + 1:, k] + sign * s * x[k + 1:]) / c
+        x[k + 1:] = c * x[k + 1:] - s * L[k + 1:, k]
+
+
+def solver_choice(repeats: int = 300, seed: int = 0) -> dict:
+    """Why estimate() refactors: microseconds of a rank-1 Cholesky update + downdate of the 21x21 factor
+    (numpy loop) + potrs, vs one LAPACK dposv (factor + solve) of the same system; and their agreement."""
+    rng = np.random.default_rng(seed)
+    Z = rng.standard_normal((200, NZ))
+    G = Z.T @ Z + 0.2 * np.eye(NZ)
+    H = np.asfortranarray(Z.T @ rng.standard_normal((200, NX)))
+    v, w = rng.standard_normal(NZ), Z[0]
+    L0 = np.linalg.cholesky(G)
+    clock = time.perf_counter_ns
+    t_up, t_posv = [], []
+    for _ in range(repeats):
+        L = L0.copy()
+        t0 = clock()
+        _cholesky_rank1(L, v, 1.0)
+        _cholesky_rank1(L, w, -1.0)
+        x_up, _ = _potrs(L, H, lower=1)
+        t1 = clock()
+        _, x_posv, _ = _posv(G + np.outer(v, v) - np.outer(w, w), H, lower=0)
+        t2 = clock()
+        t_posv.append(t2 - t1)
+        t_up.append(t1 - t0)
+    return {"rank1_update_downdate_solve_us": float(np.median(t_up) / 1e3),
+            "dposv_factor_solve_us": float(np.median(t_posv) / 1e3),
+            "max_abs_diff": float(np.abs(x_up - x_posv).max())}
 
 
 def _synthetic(rng: np.random.Generator, n: int):
@@ -187,7 +228,7 @@ def estimator_benchmark(windows=(140, 200, 1000), structures=("dense", "sparse")
                                                    for w in windows])) for st in structures},
     }
     return {
-        "rows": rows, "summary": summary, "targets": targets,
+        "rows": rows, "summary": summary, "targets": targets, "solver_choice": solver_choice(seed=seed),
         "settings": {"windows": [int(w) for w in windows], "structures": list(structures), "samples": samples,
                      "baseline_samples": baseline_samples, "ridge": ridge, "seed": seed},
         "platform": {"python": platform.python_version(), "numpy": np.__version__,
@@ -207,6 +248,11 @@ def format_table(result: dict) -> str:
                      f"x{s['speedup_vs_normal']:5.2f} vs normal eq "
                      f"(x{s['speedup_vs_refit_same_solver']:5.2f} vs same-solver refit), "
                      f"estimates agree to {s['max_rel_diff']:.1e}")
+    sc = result["solver_choice"]
+    lines.append(f"solve: rank-1 Cholesky update+downdate+potrs "
+                 f"{sc['rank1_update_downdate_solve_us']:.1f} us vs "
+                 f"dposv factor+solve {sc['dposv_factor_solve_us']:.1f} us (same answer to "
+                 f"{sc['max_abs_diff']:.1e})")
     lines.append(f"targets: {json.dumps(result['targets'])}")
     return "\n".join(lines)
 

@@ -421,7 +421,7 @@ def test_skip_only_impacts_gives_zero_residual():
 
 
 def test_estimation_imports_no_simulator_or_robot_library():
-    code = ("import sys, estimation, estimation.benchmark; "
+    code = ("import sys, estimation, estimation.benchmark, estimation.analysis; "
             "bad = [m for m in ('pybullet', 'pinocchio', 'casadi', 'srbd', 'sim') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
