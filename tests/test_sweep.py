@@ -232,6 +232,28 @@ def test_random_sweep_aggregates_in_process(tmp_path, monkeypatch):
     assert not sweep.looks_logarithmic([1.0, 2.0, 3.0, 4.0]) and not sweep.looks_logarithmic([0, 25, 50, 100])
 
 
+def test_seed_only_sweep_summary_and_timeout(tmp_path, monkeypatch):
+    for k in sweep.THREAD_ENV:
+        monkeypatch.delenv(k, raising=False)
+    spec = sweep.load_spec(_spec(tmp_path, base={"x": 1.5}, seeds=6, timeout_s=30))
+    out = tmp_path / "out"
+    sweep.run_sweep(spec, out, backend="pool", max_runs=0, progress=False)
+    runs = sweep.expand(spec)
+    for r in runs:
+        sweep._store(out, sweep.execute_run(r.task(spec.timeout_s)))
+    sweep.aggregate(out)
+    rows = _csv(out)
+    values = [demo.expected_metrics(demo.Config(x=1.5), s)["value"] for s in range(6)]
+    assert [float(r["value"]) for r in rows] == pytest.approx(values, rel=1e-12)
+    assert (out / "sweep_summary.png").exists() and not list(out.glob("sweep_x*.png"))
+    # a run over its time limit is stopped and recorded as an error
+    slow = sweep.expand(sweep.load_spec(_spec(tmp_path, base={"sleep": 20.0})))[0]
+    t0 = time.perf_counter()
+    result = sweep.execute_run(slow.task(timeout_s=0.3))["result"]
+    assert time.perf_counter() - t0 < 10
+    assert result["status"] == "error" and result["error"].startswith("TimeoutError")
+
+
 def test_cli_dry_run(tmp_path, capsys):
     path = _spec(tmp_path, grid={"x": [1.0, 2.0]}, seeds=3)
     assert sweep.main([str(path), "--dry-run"]) == 0

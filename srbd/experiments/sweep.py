@@ -51,6 +51,7 @@ import signal
 import socket
 import sys
 import tempfile
+import threading
 import time
 import traceback
 import uuid
@@ -87,7 +88,7 @@ THREAD_ENV = {
     "NUMEXPR_NUM_THREADS": "1",
     "MPLBACKEND": "Agg",
 }
-_SPEC_KEYS = ("experiment", "name", "quick", "base", "grid", "random", "seeds", "pythonpath")
+_SPEC_KEYS = ("experiment", "name", "quick", "base", "grid", "random", "seeds", "pythonpath", "timeout_s")
 
 
 # ----------------------------------------------------------------------------------------------- spec
@@ -153,8 +154,11 @@ class SweepSpec:
     seeds: tuple[int, ...] = (0,)
     pythonpath: tuple[str, ...] = ()
     name: str = ""
+    timeout_s: float | None = None
 
     def __post_init__(self):
+        if self.timeout_s is not None and not self.timeout_s > 0:
+            raise ValueError(f"timeout_s must be > 0 (seconds per run), got {self.timeout_s}")
         if not self.experiment or not isinstance(self.experiment, str):
             raise ValueError("spec needs 'experiment': a name in srbd.experiments or a dotted module path")
         if not self.seeds:
@@ -219,6 +223,7 @@ class SweepSpec:
             seeds=seeds_t,
             pythonpath=tuple(str((root / p).resolve()) for p in paths),
             name=str(d.get("name", "")),
+            timeout_s=None if d.get("timeout_s") is None else float(d["timeout_s"]),
         )
 
     def points(self) -> list[dict[str, Any]]:
@@ -272,9 +277,10 @@ class RunSpec:
     config: dict[str, Any]
     pythonpath: tuple[str, ...] = ()
 
-    def task(self) -> dict[str, Any]:
-        """Plain-dict form sent to a worker."""
+    def task(self, timeout_s: float | None = None) -> dict[str, Any]:
+        """Plain-dict form sent to a worker (``timeout_s``: per-run time limit, not part of the key)."""
         return {
+            "timeout_s": timeout_s,
             "key": self.key, "module": self.module, "name": self.name, "seed": self.seed,
             "quick": self.quick, "params": dict(self.params), "overrides": dict(self.overrides),
             "pythonpath": list(self.pythonpath),
@@ -408,6 +414,17 @@ def execute_run(task: dict[str, Any], marker_dir: str | None = None, store_dir: 
     result.update(started=_now(), host=socket.gethostname(), pid=os.getpid(), attempt=task.get("attempt"))
     t0 = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix=f"srbd-sweep-{task['key']}-"))
+    timeout = task.get("timeout_s")
+    on_main = threading.current_thread() is threading.main_thread()
+    alarm = bool(timeout) and hasattr(signal, "SIGALRM") and on_main
+    if alarm:
+        def _on_alarm(signum, frame):
+            raise TimeoutError(f"run exceeded its time limit of {timeout} s")
+
+        previous = signal.signal(signal.SIGALRM, _on_alarm)
+        signal.setitimer(signal.ITIMER_REAL, float(timeout))
+    elif timeout:
+        result["timeout_note"] = "time limit not enforced (not on the main thread of the worker)"
     try:
         module = import_experiment(task["module"], task["pythonpath"])
         config = build_config(module, task["quick"], task["overrides"])
@@ -423,6 +440,10 @@ def execute_run(task: dict[str, Any], marker_dir: str | None = None, store_dir: 
                       machine=record["machine"])
     except (Exception, SystemExit) as exc:  # noqa: BLE001 - any failure of the run is its result
         result.update(error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
+    finally:
+        if alarm:
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            signal.signal(signal.SIGALRM, previous)
     result["wall_time_s"] = time.perf_counter() - t0
     result["finished"] = _now()
     files = {}
@@ -609,10 +630,8 @@ def _run_ray(tasks: list[dict[str, Any]], workers: int, address: str | None, shi
     refs = {remote.remote(t): t for t in tasks}
     try:
         while refs:
-            done, _ = ray.wait(list(refs), num_returns=1, timeout=None)
-            rest = [r for r in refs if r not in done]
-            more, _ = ray.wait(rest, num_returns=len(rest), timeout=0) if rest else ([], [])
-            for ref in [*done, *more]:
+            done, _ = ray.wait(list(refs), num_returns=min(len(refs), 64), timeout=0.5)
+            for ref in done:
                 task = refs.pop(ref)
                 try:
                     payload = ray.get(ref)
@@ -655,6 +674,7 @@ def run_sweep(
     ship_code: bool = False,
     progress: bool = True,
     aggregate_after: bool = True,
+    timeout_s: float | None = None,
 ) -> SweepSummary:
     """Run every not-yet-done run of ``spec`` into ``out`` and aggregate; see the module docstring."""
     if backend not in BACKENDS:
@@ -699,7 +719,7 @@ def run_sweep(
         bar.set_postfix(ok=counts["ok"], err=counts["error"], refresh=False)
         bar.update(1)
 
-    tasks = [r.task() for r in todo]
+    tasks = [r.task(spec.timeout_s if timeout_s is None else timeout_s) for r in todo]
     try:
         if tasks and backend == "ray":
             _run_ray(tasks, workers, address, ship_code, on_result)
@@ -917,12 +937,52 @@ def plot_parameter(param: str, swept: list[str], rows: list[dict[str, Any]], kin
     return path
 
 
+def plot_summary(rows: list[dict[str, Any]], kinds: dict[str, str], path: Path) -> Path:
+    """For a sweep over seeds only: the distribution of every numeric metric over the finished runs, with the
+    mean and its bootstrap 95 % interval; success and boolean rates with Wilson intervals in the titles."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    done = [r for r in rows if r["status"] != "pending"]
+    ok = [r for r in done if r["status"] == "ok"]
+    rate, lo, hi = wilson_ci(sum(bool(r["success"]) for r in done), len(done))
+    panels = sorted(kinds.items())
+    ncols = max(1, min(3, len(panels)))
+    nrows = max(1, math.ceil(len(panels) / ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.4 * nrows), squeeze=False)
+    for ax, (metric, kind) in zip(axes.flat, panels):
+        vals = [r[metric] for r in ok if r.get(metric) is not None]
+        if kind == "rate":
+            p, plo, phi = wilson_ci(sum(bool(v) for v in vals), len(vals))
+            ax.bar([0, 1], [len(vals) - sum(bool(v) for v in vals), sum(bool(v) for v in vals)])
+            ax.set_xticks([0, 1], ["false", "true"])
+            ax.set_title(f"{metric}: rate {p:.2f} [{plo:.2f}, {phi:.2f}]", fontsize=9)
+        else:
+            mean, mlo, mhi = bootstrap_ci([float(v) for v in vals])
+            ax.hist(vals, bins=min(20, max(3, len(vals) // 2)), color="0.7")
+            ax.axvline(mean, color="C0")
+            if np.isfinite(mlo):
+                ax.axvspan(mlo, mhi, color="C0", alpha=0.25)
+            ax.set_title(f"{metric}: mean {mean:.4g} [{mlo:.4g}, {mhi:.4g}]", fontsize=9)
+        ax.set_ylabel("runs")
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    fig.suptitle(f"{len(done)} runs, success rate {rate:.2f} (Wilson 95 % [{lo:.2f}, {hi:.2f}])", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
 
 
 def aggregate(out: Path) -> Path:
-    """Write ``OUT/sweep.csv`` and ``OUT/sweep_<param>.png`` from the manifest and the stored results."""
+    """Write ``OUT/sweep.csv`` and ``OUT/sweep_<param>.png`` (``OUT/sweep_summary.png`` when only seeds vary)
+    from the manifest and the stored results."""
     out = Path(out)
     swept, rows = load_rows(out)
     manifest = json.loads((out / MANIFEST_FILE).read_text())
@@ -931,10 +991,12 @@ def aggregate(out: Path) -> Path:
     exclude = {"key", "seed", "status", "success", "error", "wall_time_s", *swept}
     kinds = _metric_kinds(rows, exclude)
     if any(r["status"] != "pending" for r in rows):
-        for param in swept:
-            if len({r[param] for r in rows}) > 1:
-                plot_parameter(param, swept, rows, kinds, out / f"sweep_{_safe(param)}.png",
-                               log=scales.get(param))
+        varied = [p for p in swept if len({r[p] for r in rows}) > 1]
+        for param in varied:
+            target = out / f"sweep_{_safe(param)}.png"
+            plot_parameter(param, swept, rows, kinds, target, log=scales.get(param))
+        if not varied:
+            plot_summary(rows, kinds, out / "sweep_summary.png")
     return csv_path
 
 
@@ -963,6 +1025,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="override the spec's 'quick' (changes the run keys)")
     parser.add_argument("--ship-code", action="store_true",
                         help="Ray: upload this repository's packages to the workers (runtime_env py_modules)")
+    parser.add_argument("--timeout", type=float, default=None, metavar="S",
+                        help="per-run time limit in seconds (overrides the spec's timeout_s)")
     parser.add_argument("--dry-run", action="store_true", help="list the resolved runs and exit")
     parser.add_argument("--aggregate-only", type=Path, default=None, metavar="OUT",
                         help="only rewrite OUT/sweep.csv and the plots from stored results")
@@ -984,7 +1048,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         summary = run_sweep(spec, out, workers=args.workers, address=args.address, backend=args.backend,
                             retry_failed=args.retry_failed, max_runs=args.max_runs, quick=args.quick,
-                            ship_code=args.ship_code, progress=not args.no_progress)
+                            ship_code=args.ship_code, progress=not args.no_progress, timeout_s=args.timeout)
     except KeyboardInterrupt:
         print(f"interrupted; finished runs are stored in {out}/runs, re-run the same command to continue",
               file=sys.stderr)
