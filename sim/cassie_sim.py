@@ -269,6 +269,7 @@ class CassieSim:
             idx = self.map.link_index[link]
             self.foot_links[foot].add(idx)
             self.foot_points[foot].append((self.model.getFrameId(link), np.asarray(point, dtype=float)))
+        self._link_foot = {i: k for k, f in enumerate(FEET) for i in self.foot_links[f]}
         for foot in FEET:
             for idx in self.foot_links[foot]:
                 p.changeDynamics(self.robot, idx, lateralFriction=self.config.foot_friction,
@@ -401,9 +402,9 @@ class CassieSim:
         if not np.all(np.isfinite(q)):
             reason = "non-finite state"
         else:
-            ground = self.terrain.height(q[0], q[1])
-            R = _rot(q[3:7])
-            tilt = math.acos(float(np.clip(R[2, 2], -1, 1)))
+            ground = self.terrain.height_at(q[0], q[1])
+            x, y = q[3], q[4]
+            tilt = math.acos(min(1.0, max(-1.0, 1 - 2 * (x * x + y * y) / float(q[3:7] @ q[3:7]))))
             reason = ""
             if q[2] - ground < self.config.fall_height:
                 reason = f"pelvis height {q[2] - ground:.3f} m < {self.config.fall_height}"
@@ -460,27 +461,28 @@ class CassieSim:
         return xd
 
     def _read_contacts(self) -> dict[str, FootContact]:
-        p = self.p
-        pts = p.getContactPoints(bodyA=self.robot)
-        self._all_contact_force = np.zeros(3)
+        pts = self.p.getContactPoints(bodyA=self.robot)
         out = {}
-        acc = {f: [np.zeros(3), np.zeros(3), 0.0] for f in FEET}
-        link_foot = {i: f for f in FEET for i in self.foot_links[f]}
+        link_foot = self._link_foot
+        # per foot: [fx, fy, fz, fn*px, fn*py, fn*pz, fn]; row 2 = every contact of the robot
+        acc = np.zeros((3, 7))
+        rows = []
         for c in pts:
             if c[2] == self.robot:  # self-collision (disabled by default) carries no external force
                 continue
-            n = np.asarray(c[7])
-            f = c[9] * n + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
-            self._all_contact_force += f
-            foot = link_foot.get(c[3])
-            if foot is not None:
-                a = acc[foot]
-                a[0] += f
-                a[1] += c[9] * np.asarray(c[5])
-                a[2] += c[9]
+            fn, f1, f2 = c[9], c[10], c[12]
+            n, d1, d2, pos = c[7], c[11], c[13], c[5]
+            rows.append((link_foot.get(c[3], 2),
+                         fn * n[0] + f1 * d1[0] + f2 * d2[0], fn * n[1] + f1 * d1[1] + f2 * d2[1],
+                         fn * n[2] + f1 * d1[2] + f2 * d2[2], fn * pos[0], fn * pos[1], fn * pos[2], fn))
+        if rows:
+            arr = np.array(rows)
+            idx = arr[:, 0].astype(int)
+            np.add.at(acc, idx, arr[:, 1:])
+        self._all_contact_force = acc[:, :3].sum(axis=0)
         fk = False
-        for foot in FEET:
-            force, moment_pos, fn = acc[foot]
+        for i, foot in enumerate(FEET):
+            force, moment_pos, fn = acc[i, :3].copy(), acc[i, 3:6], acc[i, 6]
             if fn > 1e-9:
                 cop = moment_pos / fn
             else:

@@ -159,6 +159,16 @@ class Terrain:
         out = np.maximum(out.reshape(-1), tops).reshape(x.shape)
         return out if out.ndim else float(out)
 
+    def height_at(self, x: float, y: float) -> float:
+        """Scalar :meth:`height` (faster for one point)."""
+        b = self.boxes
+        h = self.plane_height
+        if len(b):
+            inside = (x >= b[:, 0]) & (x <= b[:, 1]) & (y >= b[:, 2]) & (y <= b[:, 3])
+            if inside.any():
+                h = max(h, float(b[inside, 4].max()))
+        return h
+
     def describe(self) -> dict:
         """JSON-able description (saved with results)."""
         return {"name": self.name, "plane_height": self.plane_height, "boxes": self.boxes.tolist(),
