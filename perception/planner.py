@@ -18,6 +18,7 @@ leaves the planner's current map untouched.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 from scipy import ndimage
@@ -131,7 +132,8 @@ class FootholdPlanner:
         """(N, 3) world points of the valid pixels of ``depth``; raises ValueError on bad input."""
         return self._world_points(depth, camera, extrinsics, as_transform(body_pose))
 
-    def _world_points(self, depth, camera, extrinsics, world_from_body: np.ndarray) -> np.ndarray:
+    def _world_points(self, depth, camera, extrinsics, world_from_body: np.ndarray,
+                      ignore: np.ndarray | None = None) -> np.ndarray:
         if not isinstance(camera, PinholeCamera):
             raise ValueError(f"camera must be a PinholeCamera, got {type(camera).__name__}")
         if not isinstance(extrinsics, Extrinsics):
@@ -147,19 +149,36 @@ class FootholdPlanner:
             valid = np.isfinite(depth) & (depth >= lo) & (depth < hi)
         if not valid.any():
             raise ValueError(f"depth image has no finite depth in [{lo:.3g}, {hi:.3g}) m")
+        if ignore is not None:
+            valid &= ~ignore
         points_cam = camera.rays()[valid] * depth[valid][:, None]
         return transform_points(world_from_body @ extrinsics.matrix(), points_cam)
 
     def update(self, depth: np.ndarray, camera: PinholeCamera, extrinsics: Extrinsics, body_pose,
-               stance_foot_height: float | None = None) -> PlannerMap:
+               stance_foot_height: float | None = None, ignore: np.ndarray | None = None,
+               exclude: Sequence[tuple[np.ndarray, float]] = ()) -> PlannerMap:
         """Build the map from a metric depth image (H, W) (m, along the optical axis, see
         :mod:`perception.camera`), the camera's ``extrinsics`` and the ``body_pose`` (4x4 world-from-body or
         ``(position, quaternion xyzw)``). ``stance_foot_height`` (m) sets the kinematic reach; without it the
-        reach is the leg-length range below the body. Returns the new snapshot."""
+        reach is the leg-length range below the body. Self-filtering (the robot's own legs in view):
+        ``ignore`` (H, W) bool marks pixels to drop (e.g. a segmentation mask of the robot), ``exclude`` is a
+        list of world spheres ``(center (3,), radius m)`` whose points are dropped (e.g. around the feet and
+        knees). Returns the new snapshot."""
         if stance_foot_height is not None and not np.isfinite(stance_foot_height):
             raise ValueError(f"stance_foot_height must be finite or None, got {stance_foot_height}")
         T = as_transform(body_pose)
-        points = self._world_points(depth, camera, extrinsics, T)
+        if ignore is not None:
+            ignore = np.asarray(ignore, dtype=bool)
+            if ignore.shape != camera.shape:
+                raise ValueError(f"ignore mask has shape {ignore.shape}, the camera expects {camera.shape}")
+        points = self._world_points(depth, camera, extrinsics, T, ignore)
+        if len(exclude):
+            centers = np.array([np.asarray(c, dtype=float).reshape(3) for c, _ in exclude])
+            radii = np.array([float(r) for _, r in exclude])
+            if not (np.all(np.isfinite(centers)) and np.all(np.isfinite(radii))):
+                raise ValueError("exclude spheres must be finite")
+            d2 = np.sum((points[:, None, :] - centers[None]) ** 2, axis=2)
+            points = points[np.all(d2 > radii ** 2, axis=1)]
         cfg = self.config.height_map
         yaw = np.arctan2(T[1, 0], T[0, 0])
         c, s = np.cos(yaw), np.sin(yaw)

@@ -316,6 +316,24 @@ def test_bad_depth_raises_and_keeps_map(bad):
     assert planner.query((0.6, 0.0)).ok
 
 
+def test_self_filter_drops_robot_points():
+    """A 'foot' box in front of the camera: as an ignore mask or an exclusion sphere it leaves no trace."""
+    foot = Box((0.55, -0.05, 0.0), (0.65, 0.05, 0.08))
+    boxes = flat(0.0) + (foot,)
+    depth = _depth(boxes)
+    clean = _depth(flat(0.0))
+    xs_q = np.array([[0.6, 0.0]])
+    assert FootholdPlanner().update(depth, CAM, EXTR, POSE).height_map.height_at(xs_q)[0] > 0.05
+    mask = np.abs(depth - clean) > 1e-9
+    by_mask = FootholdPlanner().update(depth, CAM, EXTR, POSE, ignore=mask).height_map
+    by_sphere = FootholdPlanner().update(depth, CAM, EXTR, POSE, exclude=[((0.6, 0.0, 0.04), 0.1)]).height_map
+    for hm in (by_mask, by_sphere):
+        known = np.isfinite(hm.heights)
+        np.testing.assert_allclose(hm.heights[known], 0.0, atol=1e-9)  # ground only (the shadow is unknown)
+    with pytest.raises(ValueError, match="ignore"):
+        FootholdPlanner().update(depth, CAM, EXTR, POSE, ignore=np.zeros((2, 2), bool))
+
+
 def test_bad_pose_and_stance_raise():
     planner = FootholdPlanner()
     depth = _depth(flat(0.0))
@@ -454,3 +472,27 @@ def test_calibration_noise_experiment_quick_is_reproducible(tmp_path):
         assert med[0] == 0.0 and np.all(np.diff(med) > 0)
     again = exp.main(["--quick", "--out", str(tmp_path / "b"), "--no-progress", "--seed", "3"])["metrics"]
     assert to_jsonable(again) == to_jsonable(m)
+
+
+def test_planner_on_sim_camera_over_potholes():
+    """sim.CassieSim's pelvis camera -> planner: ground heights match the terrain's truth, a query in the
+    pothole moves to the walkway."""
+    sim = pytest.importorskip("sim")
+    Terrain = sim.Terrain
+    hole = (0.7, 0.0, 0.2, 0.2)
+    terrain = Terrain.potholes(holes=[hole], depth=0.3)
+    with sim.CassieSim(terrain, config=sim.SimConfig(camera=CAM, camera_extrinsics=EXTR)) as s:
+        s.reset()
+        frame = s.depth_image()
+    planner = FootholdPlanner()
+    m = planner.update(frame.depth, frame.camera, frame.extrinsics, frame.world_from_pelvis,
+                       stance_foot_height=0.0)
+    hm = m.height_map
+    xs, ys = hm.centers()
+    truth = terrain.height(xs, ys)
+    away = ((np.abs(xs - hole[0]) > 0.15) | (np.abs(ys - hole[1]) > 0.15)) & (hm.counts > 0)
+    assert away.sum() > 200
+    assert np.median(np.abs(hm.heights[away] - truth[away])) < 1e-4
+    fh = planner.query(hole[:2])
+    assert fh.ok and fh.moved and terrain.height(fh.xyz[0], fh.xyz[1]) == 0.0
+    assert fh.xyz[2] == pytest.approx(0.0, abs=1e-3)

@@ -152,7 +152,9 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
             summaries[kind] = summarize(errs)
             raw_errors[kind] = errs
             bar.update(len(variances))
-            check = calibration_noise_errors(points_cam, extrinsics, None, [check_var], kind, config.samples,
+            # the report's claim at 0.02 m / 0.02 rad, read as a standard deviation and as a variance
+            check_levels = [check_var, config.check_std]
+            check = calibration_noise_errors(points_cam, extrinsics, None, check_levels, kind, config.samples,
                                              rng)
             summaries[kind]["check"] = summarize(check)
             bar.update(1)
@@ -176,10 +178,18 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         s = summaries[kind]
         return {"median_m": s["median"], "q25_m": s["q25"], "q75_m": s["q75"], "mean_m": s["mean"]}
 
-    slope = {}
-    for kind in KINDS:  # median error per unit noise standard deviation (linear in std, i.e. in sqrt(var))
-        std = np.sqrt(variances[1:])
-        slope[kind] = float(np.sum(std * summaries[kind]["median"][1:]) / np.sum(std * std))
+    # is the median linear in the variance (the report's words) or in the standard deviation? Least-squares
+    # lines through the origin, and their R^2
+    slope, r2 = {}, {}
+    for kind in KINDS:
+        med = summaries[kind]["median"]
+        fits = {}
+        for name, x in (("variance", variances), ("std", np.sqrt(variances))):
+            k = float(np.sum(x * med) / np.sum(x * x))
+            fits[name] = float(1 - np.sum((med - k * x) ** 2) / np.sum((med - med.mean()) ** 2))
+            if name == "std":
+                slope[kind] = k
+        r2[kind] = fits
     return {
         "image_source": config.renderer,
         "points": int(len(points_cam)),
@@ -192,11 +202,14 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "translation": rows("translation"),
         "rotation": rows("rotation"),
         "median_err_per_std": slope,
+        "linear_fit_r2": r2,
         "check_std": config.check_std,
         "check_translation_median_m": float(summaries["translation"]["check"]["median"][0]),
         "check_translation_q75_m": float(summaries["translation"]["check"]["q75"][0]),
         "check_rotation_median_m": float(summaries["rotation"]["check"]["median"][0]),
         "check_rotation_q75_m": float(summaries["rotation"]["check"]["q75"][0]),
+        "check_as_variance_translation_median_m": float(summaries["translation"]["check"]["median"][1]),
+        "check_as_variance_rotation_median_m": float(summaries["rotation"]["check"]["median"][1]),
         "heightmap_median_abs_err_m": float(np.median(hmap_err)) if len(hmap_err) else None,
         "heightmap_known_fraction": float(np.isfinite(hm.heights).mean()),
         "steppable_fraction": float(pmap.steppable.mean()),
