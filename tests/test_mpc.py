@@ -1,0 +1,393 @@
+"""Collocation MPC (issue 5): checked against a second solver, KKT conditions, the transcribed dynamics
+recomputed in numpy from ``SrbdModel.linearize``, the constraint sets, closed loop on the nonlinear SRBD."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import ocp
+from ocp import GaitSchedule, MpcConfig, SrbdMpc
+from srbd import SrbdModel, SrbdParams
+
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def params():
+    """Cassie's numbers (from srbd.cassie at height 0.95 m, feet 0.27 m apart), rounded."""
+    return SrbdParams(
+        mass=32.94,
+        inertia=[[2.037, 0.0, -0.421], [0.0, 1.740, 0.0], [-0.421, 0.0, 0.912]],
+        com=[0.0, 0.0, 0.829],
+        feet=[[0.0, 0.135, 0.0], [0.0, -0.135, 0.0]],
+    )
+
+
+@pytest.fixture(scope="module")
+def model(params):
+    return SrbdModel(params)
+
+
+@pytest.fixture(scope="module")
+def mpc_soc(model):
+    return SrbdMpc(model, MpcConfig())
+
+
+@pytest.fixture(scope="module")
+def mpc_pyr(model):
+    return SrbdMpc(model, MpcConfig(cone="pyramid"))
+
+
+@pytest.fixture(scope="module")
+def mpc_osqp(model):
+    return SrbdMpc(model, MpcConfig(cone="pyramid"), solver="osqp")
+
+
+def perturbed_state(model, rng, scale=1.0):
+    x0, _, _ = model.nominal("left")
+    x0 = x0 + scale * np.concatenate([rng.normal(0, 0.01, 3), rng.normal(0, 0.02, 3), rng.normal(0, 0.1, 3),
+                                      rng.normal(0, 0.1, 3)])
+    return x0
+
+
+def random_residuals(rng, scale=0.05):
+    return rng.normal(0, scale, (12, 15)), rng.normal(0, scale * 1e-2, (12, 5)), rng.normal(0, scale, 12)
+
+
+def physical_defects(model, config, sol, residuals=None):
+    """Trapezoidal defects (T×12) of the returned plan, recomputed from the numpy linearization."""
+    K = config.knots_per_mode
+    xs = np.vstack([sol.x0, sol.x])
+    h = np.diff(np.concatenate([[0.0], sol.knot_times]))
+    out = []
+    for t in range(len(sol.u)):
+        i = t // K
+        a, b_mat, c = (np.array(v) for v in model.linearize(sol.stances[i]))
+        if residuals is not None:
+            a, b_mat, c = a + residuals[0], b_mat + residuals[1], c + residuals[2]
+        r = sol.footholds[i]
+        f0 = a @ np.concatenate([xs[t], r]) + b_mat @ sol.u[t] + c
+        f1 = a @ np.concatenate([xs[t + 1], r]) + b_mat @ sol.u[t] + c
+        out.append(xs[t + 1] - xs[t] - 0.5 * h[t] * (f0 + f1))
+    return np.array(out)
+
+
+# ---------------------------------------------------------------------------------------------------------
+def test_gait_schedule():
+    gait = GaitSchedule(mode_duration=0.35, knots_per_mode=5, n_modes=3)
+    plan = gait.plan(0.1, "right")
+    assert plan.stances == ("right", "left", "right")
+    np.testing.assert_allclose(plan.h[:5], 0.05)
+    np.testing.assert_allclose(plan.h[5:], 0.07)
+    assert plan.touchdown_time == pytest.approx(0.25)
+    np.testing.assert_allclose(plan.knot_times[-1], 0.25 + 0.7)
+    np.testing.assert_allclose(plan.mode_start, [-0.1, 0.25, 0.6])
+    late = gait.plan(0.5, "left")  # foot late: the current mode keeps min_remaining
+    assert late.touchdown_time == pytest.approx(gait.min_remaining)
+    with pytest.raises(ValueError):
+        gait.plan(-0.1, "left")
+    with pytest.raises(ValueError):
+        GaitSchedule(n_modes=1)
+
+
+def test_clarabel_and_osqp_agree_and_kkt(model, mpc_pyr, mpc_osqp):
+    rng = np.random.default_rng(0)
+    for trial in range(3):
+        x0 = perturbed_state(model, rng)
+        res = random_residuals(rng)
+        kwargs = dict(phase=0.05 * trial, velocity=(0.4, 0.05), residuals=res)
+        a = mpc_pyr.solve(x0, **kwargs)
+        b = mpc_osqp.solve(x0, **kwargs)
+        assert a.status == "solved" and b.status in ("solved", "solved_inaccurate")
+        data = mpc_pyr.qp_data()
+        w_a, w_b = a.info["w"], b.info["w"]
+        assert data.objective(w_a) == pytest.approx(data.objective(w_b), rel=1e-5, abs=1e-5)
+        assert np.abs(w_a - w_b).max() < 1e-3
+        np.testing.assert_allclose(a.u, b.u, atol=0.5)  # newtons, out of ~320
+        np.testing.assert_allclose(a.footholds, b.footholds, atol=1e-3)
+        # KKT of the Clarabel solution: Pw + q + Aᵀz = 0, s = b − Aw ∈ K, z ∈ K*, sᵀz = 0
+        z = a.info["y"]
+        p_full = data.P + data.P.T - np.diag(data.P.diagonal())
+        stationarity = p_full @ w_a + data.q + data.A.T @ z
+        assert np.abs(stationarity).max() < 1e-5
+        assert data.cone_violation(w_a) < 1e-6
+        s = data.b - data.A @ w_a
+        assert abs(s @ z) < 1e-7 * max(1.0, abs(a.objective))  # the duality gap, at Clarabel tol
+        n_zero = data.cones[0][1]
+        n_nonneg = data.cones[1][1]
+        assert z[n_zero : n_zero + n_nonneg].min() > -1e-8
+
+
+def test_standing(model, params, mpc_soc):
+    """From rest at the nominal pose with no command: the forces carry the weight, nothing moves forward,
+    the sway is caught by the next step (single stance only) and the next foot lands at its nominal offset
+    from where the CoM comes to rest."""
+    x0, _, _ = model.nominal("left")
+    sol = mpc_soc.solve(x0)
+    assert sol.ok
+    h = np.diff(np.concatenate([[0.0], sol.knot_times]))
+    mean_fz = (sol.u[:, 2] * h).sum() / h.sum()
+    assert mean_fz == pytest.approx(params.mass * G, rel=0.02)
+    np.testing.assert_allclose(sol.x[:, 6], 0.0, atol=1e-4)  # no forward velocity
+    np.testing.assert_allclose(sol.x[:, 0], 0.0, atol=1e-4)
+    assert np.abs(sol.x[-1, 6:12]).max() < 0.1  # at rest again at the end of the horizon
+    assert np.abs(sol.x[:, 3:6]).max() < 0.02  # level
+    assert np.abs(sol.x[:, 2] - params.com[2]).max() < 0.04
+    np.testing.assert_allclose(sol.footholds[0], params.feet[0])
+    offset = sol.footholds[1] - sol.x[-1, 0:3]
+    np.testing.assert_allclose(offset, params.feet[1] - params.com, atol=0.03)
+    assert sol.swing_target is not None and sol.touchdown_time == pytest.approx(0.35)
+
+
+def test_forward_velocity_moves_foothold_forward(model):
+    """Without the foothold regularizer (pure eq 6), the dynamics alone put the next foot further forward
+    for a forward command."""
+    mpc = SrbdMpc(model, MpcConfig(foothold_weight=0.0))
+    x0, _, _ = model.nominal("left")
+    still = mpc.solve(x0, velocity=(0.0, 0.0))
+    fwd = mpc.solve(x0, velocity=(0.5, 0.0))
+    moving = x0.copy()
+    moving[6] = 0.5
+    fwd_moving = mpc.solve(moving, velocity=(0.5, 0.0))
+    assert still.ok and fwd.ok and fwd_moving.ok
+    assert fwd.footholds[1, 0] > still.footholds[1, 0] + 0.02
+    assert fwd_moving.footholds[1, 0] > still.footholds[1, 0] + 0.05
+    assert fwd.x[-1, 6] > 0.3
+
+
+@pytest.mark.parametrize("cone", ["soc", "pyramid"])
+def test_reach_box_and_friction_cone_hold(model, params, cone):
+    config = MpcConfig(cone=cone, mu=0.3, n_modes=3)
+    mpc = SrbdMpc(model, config)
+    rng = np.random.default_rng(1)
+    x0 = perturbed_state(model, rng, scale=0.5)
+    x0[6] = -0.2  # backwards, commanded 1 m/s forwards on low friction: the cone binds
+    sol = mpc.solve(x0, phase=0.12, velocity=(1.0, 0.0), ground_height=lambda x, y: 0.02 * x)
+    assert sol.ok
+    f = sol.u[:, :3]
+    tol = 1e-5 * params.weight
+    if cone == "soc":
+        margin = config.mu * f[:, 2] - np.linalg.norm(f[:, :2], axis=1)
+    else:
+        mp = config.mu / np.sqrt(2)
+        margin = np.minimum(mp * f[:, 2] - np.abs(f[:, 0]), mp * f[:, 2] - np.abs(f[:, 1]))
+    assert margin.min() > -tol
+    assert margin.min() < 1e-2 * params.weight  # the cone is active somewhere: the check is not vacuous
+    assert f[:, 2].min() > config.fz_min - tol and f[:, 2].max() < config.fz_max + tol
+    assert np.abs(sol.u[:, 3]).max() <= config.tau_max[0] + 1e-4
+    K = config.knots_per_mode
+    for i in range(1, config.n_modes):
+        stance = sol.stances[i]
+        offset = params.feet[0 if stance == "left" else 1] - params.com
+        lo = offset + np.array(config.reach_lower)
+        hi = offset + np.array(config.reach_upper)
+        if stance == "right":
+            lo[1], hi[1] = offset[1] - config.reach_upper[1], offset[1] - config.reach_lower[1]
+        for k in (i * K, (i + 1) * K):
+            rel = sol.footholds[i] - sol.x[k - 1, 0:3]
+            assert np.all(rel >= lo - 1e-6) and np.all(rel <= hi + 1e-6)
+        assert sol.footholds[i, 2] == pytest.approx(0.02 * sol.footholds[i, 0], abs=0.02)
+
+
+def test_soc_never_worse_than_pyramid(model):
+    rng = np.random.default_rng(2)
+    soc = SrbdMpc(model, MpcConfig(mu=0.3))
+    pyr = SrbdMpc(model, MpcConfig(mu=0.3, cone="pyramid"))
+    gaps = []
+    for _ in range(4):
+        x0 = perturbed_state(model, rng, scale=3.0)
+        v = (rng.uniform(-1.0, 1.0), rng.uniform(-0.3, 0.3))
+        a, b = soc.solve(x0, velocity=v), pyr.solve(x0, velocity=v)
+        assert a.ok and b.ok
+        gaps.append(b.objective - a.objective)
+        scale = max(abs(a.objective), 1.0)
+    assert min(gaps) > -1e-6 * scale  # equal up to the solvers' relative gap tolerance (1e-7)
+    assert max(gaps) > 1e-4  # the inscribed pyramid is strictly more restrictive in some case
+
+
+@pytest.mark.parametrize("structure", ["dense", "sparse"])
+def test_trajectory_satisfies_transcribed_dynamics(model, structure):
+    config = MpcConfig(residual_structure=structure, knots_per_mode=4, n_modes=3)
+    mpc = SrbdMpc(model, config)
+    rng = np.random.default_rng(3)
+    x0 = perturbed_state(model, rng)
+    res = random_residuals(rng)
+    if structure == "sparse":  # keep the residual inside the pattern
+        mask = model.feature_mask
+        res = (res[0] * mask[:, :15], res[1] * mask[:, 15:20], res[2] * mask[:, 20])
+    sol = mpc.solve(x0, phase=0.2, stance="right", velocity=(0.3, -0.1), residuals=res)
+    assert sol.ok and sol.stances == ("right", "left", "right")
+    defects = physical_defects(model, config, sol, res)
+    assert np.abs(defects).max() < 1e-6
+    assert sol.info["dropped_residual"] == 0.0
+    # without the residual the same plan violates the nominal dynamics: the residual is really used
+    assert np.abs(physical_defects(model, config, sol)).max() > 1e-3
+
+
+def test_sparse_structure_matches_dense_inside_the_pattern(model):
+    dense = SrbdMpc(model, MpcConfig(residual_structure="dense"))
+    sparse = SrbdMpc(model, MpcConfig(residual_structure="sparse"))
+    assert sparse.qp.nnz_A < dense.qp.nnz_A / 2
+    assert sparse.qp.row_nnz_dynamics.max() < dense.qp.row_nnz_dynamics.max()
+    rng = np.random.default_rng(4)
+    mask = model.feature_mask
+    full = random_residuals(rng)
+    inside = (full[0] * mask[:, :15], full[1] * mask[:, 15:20], full[2] * mask[:, 20])
+    x0 = perturbed_state(model, rng)
+    a, b = dense.solve(x0, residuals=inside), sparse.solve(x0, residuals=inside)
+    np.testing.assert_allclose(a.info["w"], b.info["w"], atol=1e-5)
+    c = sparse.solve(x0, residuals=full)
+    outside = np.hstack([full[0], full[1], full[2][:, None]])[~mask]
+    assert c.info["dropped_residual"] == pytest.approx(np.linalg.norm(outside))
+
+
+def test_residual_formats(model, mpc_soc):
+    rng = np.random.default_rng(5)
+    x0 = perturbed_state(model, rng)
+    res = random_residuals(rng)
+    T, M = mpc_soc.T, mpc_soc.M
+    one = mpc_soc.solve(x0, residuals=res)
+    per_interval = mpc_soc.solve(x0, residuals=tuple(np.broadcast_to(r, (T,) + r.shape) for r in res))
+    per_mode = mpc_soc.solve(x0, residuals=tuple(np.broadcast_to(r, (M,) + r.shape) for r in res))
+    np.testing.assert_allclose(per_interval.info["w"], one.info["w"], atol=1e-8)
+    np.testing.assert_allclose(per_mode.info["w"], one.info["w"], atol=1e-8)
+    with pytest.raises(ValueError, match="residual"):
+        mpc_soc.solve(x0, residuals=(np.zeros((12, 14)), np.zeros((12, 5)), np.zeros(12)))
+
+
+def test_pattern_unchanged_when_residuals_change(model):
+    mpc = SrbdMpc(model, MpcConfig())
+    x0, _, _ = model.nominal("left")
+    first = mpc.solve(x0)
+    data0 = mpc.qp_data()
+    rng = np.random.default_rng(6)
+    res = random_residuals(rng)
+    res[0][:, :] = 0.0  # exact zeros stay structural
+    second = mpc.solve(x0, phase=0.2, stance="right", residuals=res, velocity=(0.5, 0.0))
+    data1 = mpc.qp_data()
+    for m0, m1 in ((data0.A, data1.A), (data0.P, data1.P)):
+        np.testing.assert_array_equal(m0.indices, m1.indices)
+        np.testing.assert_array_equal(m0.indptr, m1.indptr)
+    assert data0.cones == data1.cones
+    assert not np.allclose(data0.A.data, data1.A.data)  # the numbers did change ...
+    assert first.ok and second.ok
+    assert np.abs(second.info["w"] - first.info["w"]).max() > 1e-2  # ... and the solver used them
+    # a freshly built solver on the updated data gives the same answer as the updated one
+    fresh = ocp.ClarabelAdapter(data1, tol=1e-9).solve()
+    np.testing.assert_allclose(fresh.w, second.info["w"], atol=1e-3)
+    assert data1.objective(fresh.w) == pytest.approx(data1.objective(second.info["w"]), rel=1e-6)
+
+
+def test_infeasible_request_returns_status_and_shifted_plan(model):
+    mpc = SrbdMpc(model, MpcConfig())
+    x0, _, _ = model.nominal("left")
+    good = mpc.solve(x0, phase=0.0, velocity=(0.3, 0.0))
+    assert good.ok
+    bad = mpc.solve(x0, phase=0.1, velocity=(0.3, 0.0), ground_height=5.0)  # ground out of reach
+    assert bad.status == "infeasible" and bad.shifted and not bad.ok
+    assert bad.x.shape == good.x.shape and bad.u.shape == good.u.shape
+    # the fallback is the previous plan 0.1 s later
+    np.testing.assert_allclose(bad.x[-1], good.state_at(0.1 + bad.knot_times[-1]))
+    np.testing.assert_allclose(bad.x[0], good.state_at(0.1 + bad.knot_times[0]))
+    np.testing.assert_allclose(bad.footholds, good.footholds)
+    nan_state = x0.copy()
+    nan_state[3] = np.nan
+    assert mpc.solve(nan_state).status == "invalid_input"
+    assert mpc.solve(x0, ground_height=lambda x, y: 1 / 0).status == "invalid_input"
+    fresh = SrbdMpc(model, MpcConfig())
+    hold = fresh.solve(x0, ground_height=5.0)  # no previous plan: hold still on the weight
+    assert hold.status == "infeasible" and hold.shifted
+    np.testing.assert_allclose(hold.u[:, 2], model.params.mass * G)
+    assert mpc.solve(x0).ok  # and it recovers
+
+
+def test_solution_units_and_interpolation(model, mpc_soc):
+    x0, _, _ = model.nominal("left")
+    sol = mpc_soc.solve(x0, phase=0.1)
+    assert sol.u.shape == (10, 5) and sol.x.shape == (10, 12) and sol.footholds.shape == (2, 3)
+    assert 200 < sol.u[0, 2] < 500  # newtons
+    np.testing.assert_allclose(sol.input_at(0.0), sol.u[0])
+    np.testing.assert_allclose(sol.input_at(sol.knot_times[0] + 1e-6), sol.u[1])
+    np.testing.assert_allclose(sol.state_at(0.0), x0)
+    np.testing.assert_allclose(sol.state_at(sol.knot_times[3]), sol.x[3])
+    assert sol.touchdown_time == pytest.approx(0.25)
+    np.testing.assert_allclose(sol.swing_target, sol.footholds[1])
+
+
+def test_qp_data_bounds_and_objective(mpc_soc, mpc_pyr):
+    data = mpc_soc.qp_data()
+    with pytest.raises(ValueError, match="second-order"):
+        data.bounds()
+    lower, upper = mpc_pyr.qp_data().bounds()
+    n_zero = mpc_pyr.qp_data().cones[0][1]
+    np.testing.assert_array_equal(lower[:n_zero], upper[:n_zero])
+    assert np.all(np.isinf(lower[n_zero:]))
+    rng = np.random.default_rng(7)
+    w = rng.normal(size=data.n)
+    dense = data.P.toarray()
+    full = dense + dense.T - np.diag(np.diag(dense))
+    assert data.objective(w) == pytest.approx(0.5 * w @ full @ w + data.q @ w)
+    assert np.allclose(dense, np.triu(dense))
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"mode_duration": 0.0}, "mode_duration"),
+        ({"knots_per_mode": 0}, "knots_per_mode"),
+        ({"n_modes": 1}, "n_modes"),
+        ({"q_diag": (1.0,) * 11}, "q_diag"),
+        ({"r_diag": (0.0,) * 5}, "r_diag"),
+        ({"mu": -0.1}, "mu"),
+        ({"cone": "cube"}, "cone"),
+        ({"fz_min": 10.0, "fz_max": 5.0}, "fz_min"),
+        ({"reach_lower": (0.5, 0.0, 0.0)}, "reach_lower"),
+        ({"residual_structure": "banded"}, "residual_structure"),
+        ({"clarabel_tol": 0.0}, "clarabel_tol"),
+    ],
+)
+def test_config_validation(changes, message):
+    with pytest.raises(ValueError, match=message):
+        MpcConfig(**changes)
+
+
+def test_config_round_trip_and_solver_checks(model):
+    config = MpcConfig(knots_per_mode=7, cone="pyramid")
+    assert MpcConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(ValueError, match="unknown"):
+        MpcConfig.from_dict({"knots": 3})
+    with pytest.raises(ValueError, match="pyramid"):
+        SrbdMpc(model, MpcConfig(), solver="osqp")
+    with pytest.raises(ValueError, match="solver"):
+        SrbdMpc(model, MpcConfig(), solver="gurobi")
+    assert dataclasses.is_dataclass(config)
+
+
+def test_closed_loop_walks_on_the_nonlinear_srbd(params, model):
+    """3 s at 0.5 m/s on the full nonlinear SRBD (Euler-rate map, rotated inertia), RK4 at 500 Hz, MPC at
+    50 Hz, the swing foot landing exactly at the planned target at the planned time."""
+    plant = SrbdModel(params, variant="full")
+    mpc = SrbdMpc(model, MpcConfig())
+    dt, every, duration = 0.002, 10, 3.0
+    x, _, _ = model.nominal("left")
+    stance, phase, foot = "left", 0.0, params.feet[0].copy()
+    sol, t_sol = None, 0.0
+    for k in range(int(duration / dt)):
+        t = k * dt
+        if k % every == 0 or sol is None:
+            sol, t_sol = mpc.solve(x, phase=phase, stance=stance, stance_foot=foot, velocity=(0.5, 0.0)), t
+            assert sol.ok, sol.status
+        u = sol.input_at(t - t_sol)
+        k1 = plant(x, foot, u)
+        k2 = plant(x + dt / 2 * k1, foot, u)
+        k3 = plant(x + dt / 2 * k2, foot, u)
+        k4 = plant(x + dt * k3, foot, u)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        phase += dt
+        if phase >= mpc.config.mode_duration - 1e-9:
+            foot, phase, sol = sol.swing_target.copy(), 0.0, None
+            stance = "right" if stance == "left" else "left"
+        assert np.abs(x[3:5]).max() < 0.1 and abs(x[2] - params.com[2]) < 0.1
+    assert x[0] / duration == pytest.approx(0.5 * (duration - 0.5) / duration, abs=0.1)
+    assert abs(x[6] - 0.5) < 0.15
