@@ -570,6 +570,15 @@ class CassieSim:
                                     renderer=pb.ER_TINY_RENDERER, flags=pb.ER_NO_SEGMENTATION_MASK)
         return np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))[:, :, :3]
 
+    def describe(self) -> dict:
+        """JSON-able description of the physics setup (save it with results)."""
+        urdf = self.cassie.urdf_path if self.config.visual_meshes else self.cassie.urdf_primitive_path
+        return {"dt": self.dt, "config": dataclasses.asdict(self.config), "terrain": self.terrain.describe(),
+                "urdf": str(urdf),
+                "mass": self.mass, "loops": [loop.name for loop in self.loops],
+                "actuated": list(self.actuated), "torque_limits": self.torque_limits.tolist(),
+                "spring_joints": list(self.spring_joints), "pybullet_api": pb.getAPIVersion()}
+
     # ------------------------------------------------------------------ logging / teardown
     def _log(self):
         q, v = self.state()

@@ -77,6 +77,30 @@ def test_mass_com_and_link_poses_agree_with_pinocchio(sim):
                                        atol=1e-6)
 
 
+def test_primitive_and_mesh_urdfs_have_the_same_dynamics(sim):
+    """The sim loads the collision-primitive URDF (fast rendering); its dynamics must equal the mesh one's."""
+    import pybullet as pb
+
+    other = pb.connect(pb.DIRECT)
+    try:
+        body = pb.loadURDF(str(sim.cassie.urdf_path), flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                           physicsClientId=other)
+        n = sim.p.getNumJoints(sim.robot)
+        assert pb.getNumJoints(body, physicsClientId=other) == n
+        for i in range(-1, n):
+            # mass, local inertia diagonal, inertial position and orientation (friction is set by the sim)
+            a = [sim.p.getDynamicsInfo(sim.robot, i)[k] for k in (0, 2, 3, 4)]
+            b = [pb.getDynamicsInfo(body, i, physicsClientId=other)[k] for k in (0, 2, 3, 4)]
+            np.testing.assert_allclose(np.hstack([np.ravel(x) for x in a]),
+                                       np.hstack([np.ravel(x) for x in b]), atol=1e-12)
+            if i >= 0:
+                ja, jb = sim.p.getJointInfo(sim.robot, i), pb.getJointInfo(body, i, physicsClientId=other)
+                assert ja[1:3] == jb[1:3] and ja[8:10] == jb[8:10] and ja[13:16] == jb[13:16]
+    finally:
+        pb.disconnect(other)
+    assert sim.describe()["mass"] == pytest.approx(32.94, abs=0.01)
+
+
 def test_state_round_trip(sim):
     rng = np.random.default_rng(1)
     for _ in range(5):
