@@ -188,10 +188,41 @@ class FootholdPlanner:
         raw, counts = reduce_cells(points, origin, cfg.shape, cfg.cell_size, cfg.quantile)
         if self.config.fuse and self._map is not None:
             raw, counts = _fuse(self._map, raw, counts, origin)
-        heights = fill_small_gaps(raw, cfg.fill_distance / cfg.cell_size)
-        hmap = HeightMap(heights, counts, origin, cfg.cell_size)
         reach = self.config.steppability.reach(
             None if stance_foot_height is None else float(stance_foot_height), float(T[2, 3]))
+        return self._publish(raw, counts, origin, reach)
+
+    def assume_flat(self, center_xy, height: float, radius: float) -> PlannerMap:
+        """Mark the unknown cells within ``radius`` (m) of world ``center_xy`` as ground at ``height`` (m): a
+        prior for the ground under a robot standing still at reset, which its camera cannot see. Measured
+        cells are kept; later images overwrite the prior where they see it. Without a map yet, a map centred
+        at ``center_xy`` is created, with the reach about ``height``."""
+        center_xy = np.asarray(center_xy, dtype=float).reshape(2)
+        finite = np.all(np.isfinite(center_xy)) and np.isfinite(height) and np.isfinite(radius)
+        if not (finite and radius >= 0):
+            raise ValueError("assume_flat needs a finite center, height and radius >= 0")
+        cfg = self.config.height_map
+        if self._map is None:
+            origin = grid_origin(center_xy, cfg)
+            raw = np.full(cfg.shape, np.nan)
+            counts = np.zeros(cfg.shape, dtype=np.int64)
+            reach = self.config.steppability.reach(float(height), np.nan)
+        else:
+            origin = self._map.height_map.origin
+            raw, counts = self._map.raw_heights.copy(), self._map.height_map.counts
+            reach = self._map.reach
+        hm = HeightMap(raw, counts, origin, cfg.cell_size)
+        xs, ys = hm.centers()
+        disc = (xs - center_xy[0]) ** 2 + (ys - center_xy[1]) ** 2 <= radius ** 2
+        raw[disc & ~np.isfinite(raw)] = float(height)
+        return self._publish(raw, counts, origin, reach)
+
+    def _publish(self, raw: np.ndarray, counts: np.ndarray, origin: np.ndarray, reach: tuple[float, float]
+                 ) -> PlannerMap:
+        """Fill gaps, classify, precompute nearest steppable cells and swap the snapshot in (atomically)."""
+        cfg = self.config.height_map
+        heights = fill_small_gaps(raw, cfg.fill_distance / cfg.cell_size)
+        hmap = HeightMap(heights, counts, origin, cfg.cell_size)
         steppable, grad = steppable_mask(hmap, reach, self.config.steppability)
         if steppable.any():
             _, (niy, nix) = ndimage.distance_transform_edt(~steppable, return_indices=True)

@@ -375,6 +375,22 @@ def test_fusion_keeps_cells_the_new_image_does_not_see():
     np.testing.assert_allclose(fused.heights[check], truth[check], atol=1e-9)
 
 
+def test_assume_flat_prior_under_the_robot():
+    planner = FootholdPlanner()
+    assert planner.query((0.0, 0.1)).status == "no_map"
+    planner.assume_flat((0.0, 0.0), 0.02, 0.4)
+    fh = planner.query((0.0, 0.1))
+    assert fh.status == "ok" and fh.xyz[2] == pytest.approx(0.02)
+    # an image of a step: measured cells replace the prior, the prior stays where the camera cannot see
+    m = planner.update(_depth(step(0.7, 0.05)), CAM, EXTR, POSE, stance_foot_height=0.02)
+    assert planner.query((0.0, 0.1)).xyz[2] == pytest.approx(0.02)
+    assert planner.height((0.9, 0.0)) == pytest.approx(0.05, abs=1e-9)
+    assert planner.height((0.5, 0.0)) == pytest.approx(0.0, abs=1e-9)
+    assert m.height_map.counts[m.height_map.cell_index(np.array([[0.0, 0.1]]))[:2]][0] == 0
+    with pytest.raises(ValueError):
+        planner.assume_flat((0.0, np.nan), 0.0, 0.4)
+
+
 def test_config_validation():
     with pytest.raises(ValueError):
         HeightMapConfig(cell_size=0.0)
