@@ -35,7 +35,9 @@ zero = the SDF's zero configuration (:meth:`Cassie.sdf_zero_configuration`; its 
 joint range), so joint angles match the SDF's, not Agility's MuJoCo convention. Extra operational frames:
 ``left_toe, left_heel, right_toe, right_heel`` (contact points) and ``left-achilles-a/-b``,
 ``right-achilles-a/-b`` (loop points). Mass 32.94 kg; at the default standing pose (pelvis 0.95 m, feet
-0.27 m apart) the CoM is 0.829 m high.
+0.27 m apart) the CoM is 0.829 m high; :meth:`Cassie.standing_equilibrium` gives the static torques
+there (knee 46.4 N·m) and, with free springs, the spring-preloaded pose (knee spring -0.041 rad, heel
+spring -0.031 rad).
 
 URDF details: massless links have an explicit zero ``<inertial>`` (PyBullet would otherwise default to
 1 kg); no ``<dynamics>`` damping is written (the simulator owns damping); velocity limits are a
@@ -69,6 +71,7 @@ from srbd._sdf import SdfError, SdfGeometry, SdfModel, parse_sdf
 __all__ = [
     "Cassie",
     "LoopConstraint",
+    "StandingEquilibrium",
     "SdfError",
     "load_cassie",
     "generate_urdf",
@@ -115,6 +118,26 @@ class LoopConstraint:
                 raise ValueError(f"LoopConstraint {self.name}: {attr} must be 3 finite numbers")
             p.setflags(write=False)
             object.__setattr__(self, attr, p)
+
+
+@dataclass(frozen=True)
+class StandingEquilibrium:
+    """Static standing solution (:meth:`Cassie.standing_equilibrium`): ``q`` (nq,), ``torques`` (10,) N·m
+    on :attr:`Cassie.actuated_joints`, ``contact_forces`` (4,) N vertical, in ``contact_points`` order,
+    ``loop_forces`` (n_loops, 3) N world force on each loop's ``link_a`` point (minus on ``link_b``),
+    ``spring_torques`` joint name -> N·m (empty with locked springs)."""
+
+    q: np.ndarray
+    torques: np.ndarray
+    contact_forces: np.ndarray
+    loop_forces: np.ndarray
+    spring_torques: dict[str, float]
+
+    def __post_init__(self):
+        for name in ("q", "torques", "contact_forces", "loop_forces"):
+            a = np.array(getattr(self, name), dtype=float)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
 
 
 # ----------------------------------------------------------------------------------------------- SDF
@@ -538,8 +561,6 @@ class Cassie:
                 x0[k] = NOMINAL_FOOT_ANGLE
             if j.endswith("knee-op"):
                 x0[k] = -0.3
-        d = self.data
-        cids = {k: self.frame_id(link) for k, (link, _) in self.contact_points.items()}
 
         def unpack(x):
             q = q0.copy()
@@ -548,18 +569,7 @@ class Cassie:
             return q
 
         def res(x):
-            q = unpack(x)
-            pin.framesForwardKinematics(m, d, q)
-            c = {k: d.oMf[cids[k]].act(p) for k, (_, p) in self.contact_points.items()}
-            loops = self._loop_residual_data(d)
-            com = pin.centerOfMass(m, d, q, False)
-            mid = {s: 0.5 * (c[f"{s}_toe"] + c[f"{s}_heel"]) for s in SIDES}
-            r = [*loops]
-            for s, sign in (("left", 1.0), ("right", -1.0)):
-                r.append([c[f"{s}_toe"][2], c[f"{s}_heel"][2], mid[s][1] - sign * 0.5 * foot_spread,
-                          c[f"{s}_toe"][1] - c[f"{s}_heel"][1]])
-            r.append([mid["left"][0] - mid["right"][0], 0.5 * (mid["left"][0] + mid["right"][0]), com[0]])
-            return np.concatenate([np.ravel(v) for v in r])
+            return self._standing_residual(unpack(x), foot_spread)
 
         lo = np.r_[m.lowerPositionLimit[idx], -1.0]
         hi = np.r_[m.upperPositionLimit[idx], 1.0]
@@ -573,6 +583,95 @@ class Cassie:
                                f"{np.abs(sol.fun).max():.3g})")
         self._cache[key] = q
         return q.copy()
+
+    def _standing_residual(self, q: np.ndarray, foot_spread: float) -> np.ndarray:
+        """(17,) kinematic standing conditions (m): loops (6); per foot toe z, heel z, centre y, yaw (8);
+        feet at the same x, feet midpoint x = 0, CoM x = 0 (3)."""
+        m, d = self.model, self.data
+        pin.framesForwardKinematics(m, d, q)
+        c = {k: d.oMf[self.frame_id(link)].act(p) for k, (link, p) in self.contact_points.items()}
+        com = pin.centerOfMass(m, d, q, False)
+        mid = {s: 0.5 * (c[f"{s}_toe"] + c[f"{s}_heel"]) for s in SIDES}
+        r = [self._loop_residual_data(d).ravel()]
+        for s, sign in (("left", 1.0), ("right", -1.0)):
+            r.append([c[f"{s}_toe"][2], c[f"{s}_heel"][2], mid[s][1] - sign * 0.5 * foot_spread,
+                      c[f"{s}_toe"][1] - c[f"{s}_heel"][1]])
+        r.append([mid["left"][0] - mid["right"][0], 0.5 * (mid["left"][0] + mid["right"][0]), com[0]])
+        return np.concatenate([np.ravel(v) for v in r])
+
+    def standing_equilibrium(self, height: float = DEFAULT_HEIGHT,
+                             foot_spread: float = DEFAULT_FOOT_SPREAD) -> StandingEquilibrium:
+        """Static equilibrium of the standing pose under gravity (9.81 m/s², Pinocchio's default).
+
+        Same kinematic conditions as :meth:`standing_configuration`; with ``springs="free"`` the spring
+        deflections are solved too, so that spring torques (``-k q``) balance the load (the *preloaded*
+        pose). Contact forces are vertical (none tangential is needed on flat ground), one per contact
+        point; the one internal force mode of four vertical forces (left toe + right heel vs left heel +
+        right toe) is set to zero. Returns the pose, the actuated joint torques (10,) N·m, the contact
+        forces (4,) N in :attr:`contact_points` order, the loop forces (n_loops, 3) N (world, on link_a)
+        and the spring torques. Cached per argument pair."""
+        height, foot_spread = float(height), float(foot_spread)
+        key = ("equilibrium", height, foot_spread)
+        if key in self._cache:
+            return self._cache[key]
+        q_kin = self.standing_configuration(height, foot_spread)
+        m, d = self.model, self.data
+        names = list(self.contact_points)
+        spring_joints = list(self.springs)
+        idx = [self.joint_q_index(j) for s in SIDES for j in self._leg_joints(s)]
+        idx += [self.joint_q_index(j) for j in spring_joints]
+        iv_spring = np.array([self.joint_v_index(j) for j in spring_joints], dtype=int)
+        k_spring = np.array([self.springs[j][0] for j in spring_joints])
+        act_v = self.actuated_v_indices
+        unactuated = np.setdiff1d(np.arange(m.nv), act_v)  # base rows and passive joints (incl. springs)
+        n_pose, n_loop, n_c = len(idx) + 1, 3 * len(self.loops), len(names)
+        toe_heel = np.zeros(n_c)
+        for k, sign in (("left_toe", 1), ("left_heel", -1), ("right_toe", -1), ("right_heel", 1)):
+            toe_heel[names.index(k)] = sign
+
+        def unpack(x):
+            q = q_kin.copy()
+            q[idx] = x[: n_pose - 1]
+            q[0] = x[n_pose - 1]
+            return q, x[n_pose:n_pose + n_loop], x[n_pose + n_loop:]
+
+        def generalized(q, lam, fz):
+            """g(q) - J_c^T f - J_l^T λ - τ_spring: must equal S^T τ (zero on unactuated rows)."""
+            g = pin.computeGeneralizedGravity(m, d, q)
+            Jz = self.contact_jacobian(q)[2::3]
+            Jl = self.loop_jacobian(q)
+            tau_s = np.zeros(m.nv)
+            tau_s[iv_spring] = -k_spring * q[[self.joint_q_index(j) for j in spring_joints]]
+            return g - Jz.T @ fz - Jl.T @ lam - tau_s
+
+        def res(x):
+            q, lam, fz = unpack(x)
+            gen = generalized(q, lam, fz)
+            return np.concatenate([self._standing_residual(q, foot_spread), 1e-3 * gen[unactuated],
+                                   [1e-3 * toe_heel @ fz]])
+
+        # initial guess: kinematic pose, forces from the linear (least-squares) equilibrium there
+        g0 = pin.computeGeneralizedGravity(m, d, q_kin)
+        A = np.hstack([self.loop_jacobian(q_kin).T, self.contact_jacobian(q_kin)[2::3].T])[unactuated]
+        lf = np.linalg.lstsq(np.vstack([A, np.r_[np.zeros(n_loop), toe_heel]]), np.r_[g0[unactuated], 0],
+                             rcond=None)[0]
+        x0 = np.r_[q_kin[idx], q_kin[0], lf]
+        lo = np.r_[m.lowerPositionLimit[idx], -1.0, np.full(n_loop + n_c, -np.inf)]
+        hi = np.r_[m.upperPositionLimit[idx], 1.0, np.full(n_loop + n_c, np.inf)]
+        sol = least_squares(res, np.clip(x0, lo, hi), bounds=(lo, hi), xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                            max_nfev=2000)
+        q, lam, fz = unpack(sol.x)
+        gen = generalized(q, lam, fz)
+        kin = np.abs(self._standing_residual(q, foot_spread)).max()
+        if kin > 1e-6 or np.abs(gen[unactuated]).max() > 1e-4 or np.any(fz < 0):
+            raise RuntimeError(f"standing_equilibrium(height={height}, foot_spread={foot_spread}) failed: "
+                               f"kinematic residual {kin:.3g} m, force residual "
+                               f"{np.abs(gen[unactuated]).max():.3g} N·m, contact forces {fz}")
+        tau_s = {j: float(-kv * q[self.joint_q_index(j)]) for j, kv in zip(spring_joints, k_spring)}
+        out = StandingEquilibrium(q=q, torques=gen[act_v], contact_forces=fz,
+                                  loop_forces=lam.reshape(len(self.loops), 3), spring_torques=tau_s)
+        self._cache[key] = out
+        return out
 
     # ---------------------------------------------------------------- centroidal
     def centroidal(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:

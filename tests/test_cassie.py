@@ -228,6 +228,43 @@ def test_loops_close_across_knee_range(cassie, standing, side):
         assert np.linalg.norm(heel - ball) == pytest.approx(np.linalg.norm(rod.point_a), abs=1e-6)
 
 
+@pytest.mark.parametrize("springs", ["locked", "free"])
+def test_standing_equilibrium_by_virtual_work(springs, sdf):
+    """Independent oracle: for any motion that keeps the feet and loops fixed, the actuator work equals
+    the change of potential energy m g z_com + sum k q_s^2 / 2 (finite differences of the CoM height)."""
+    cassie = load_cassie(springs=springs)
+    eq = cassie.standing_equilibrium()
+    m = cassie.model
+    q = eq.q
+    mid = np.mean(list(cassie.contact_positions(q).values()), axis=0)
+    assert np.max(np.abs(cassie._standing_residual(q, DEFAULT_FOOT_SPREAD))) < 1e-9
+    assert cassie.loop_error(q).max() < 1e-6 and abs(q[2] - DEFAULT_HEIGHT) < 1e-12 and abs(mid[0]) < 1e-9
+    assert eq.contact_forces.sum() == pytest.approx(sdf.total_mass * 9.81, rel=1e-9)
+    assert np.all(eq.contact_forces > 0)
+    spring_q = [cassie.joint_q_index(j) for j in cassie.springs]
+    k = np.array([v[0] for v in cassie.springs.values()])
+    if springs == "free":  # preloaded: the springs carry load, deflected by the spring torque / k
+        deflection = q[spring_q]
+        assert np.all(deflection < -0.005)
+        np.testing.assert_allclose(list(eq.spring_torques.values()), -k * deflection)
+
+    def energy(qq):
+        com = pin.centerOfMass(m, m.createData(), qq)
+        return sdf.total_mass * 9.81 * com[2] + 0.5 * np.sum(k * qq[spring_q] ** 2)
+
+    J = np.vstack([cassie.contact_jacobian(q), cassie.loop_jacobian(q)])
+    _, sv, vt = np.linalg.svd(J)
+    null = vt[np.sum(sv > 1e-9):]
+    rng = np.random.default_rng(11)
+    act = cassie.actuated_v_indices
+    for _ in range(4):
+        dv = null.T @ rng.normal(size=null.shape[0])
+        dv /= np.linalg.norm(dv)
+        h = 1e-5
+        dU = (energy(pin.integrate(m, q, h * dv)) - energy(pin.integrate(m, q, -h * dv))) / (2 * h)
+        assert eq.torques @ dv[act] == pytest.approx(dU, abs=1e-5 * (1 + abs(dU)))
+
+
 # ------------------------------------------------------------------------------------- interface
 def test_jacobians_match_finite_differences(cassie):
     rng = np.random.default_rng(7)
