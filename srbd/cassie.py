@@ -21,8 +21,11 @@ pose (see :meth:`Cassie.sdf_zero_configuration`). The closed chains of the SDF b
   the crank and plantar rod are *fixed* links on the tarsus, posed at the nominal standing foot angle
   :data:`NOMINAL_FOOT_ANGLE`, so the total mass stays the SDF's 32.94 kg. Why: it removes two loop
   constraints (the four-bar is rank-deficient as a constraint) and the 0.126 kg crank, which goes unstable
-  in PyBullet at dt = 0.5 ms; the cost is that 0.245 kg per leg does not move with the foot (its CoM
-  moves < 2 cm over the foot's range, < 0.2 mm of whole-robot CoM).
+  in PyBullet at dt = 0.5 ms. The cost: 0.245 kg per leg does not move with the foot. Statically that
+  is small (over the foot's joint range the rod translates up to 5.5 cm from its nominal place, the crank
+  CoM 6 mm: < 0.25 mm of whole-robot CoM); dynamically the foot joint misses the crank's and the
+  translating rod's inertia, ~4.3e-4 kg·m² about the foot axis, about as much as the foot's own 4.5e-4
+  (and, as everywhere here, there is no motor rotor inertia).
 * **Springs** (``<side>-knee-shin-joint`` 1500 N·m/rad, ``<side>-tarsus-spring-joint`` 1250 N·m/rad):
   ``springs="locked"`` (default) makes them fixed joints at their spring reference (0); ``"free"`` makes
   them revolute joints whose stiffness/damping the simulator applies (:attr:`Cassie.springs`).
