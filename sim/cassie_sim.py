@@ -154,6 +154,9 @@ class CassieSim:
             from srbd.cassie import load_cassie
 
             cassie = load_cassie(springs=self.config.springs)
+        if getattr(cassie, "spring_mode", self.config.springs) != self.config.springs:
+            raise ValueError(f"cassie was loaded with springs={cassie.spring_mode!r} but SimConfig.springs "
+                             f"is {self.config.springs!r}")
         self.cassie = cassie
         self.model: pin.Model = cassie.model
         self.data = self.model.createData()

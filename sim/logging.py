@@ -21,9 +21,12 @@ __all__ = ["TickLogger", "read_log"]
 
 
 class TickLogger:
-    """Buffer named per-tick arrays and write every ``chunk_ticks`` ticks to ``path/chunk_XXXXXX.npz``."""
+    """Buffer named per-tick arrays and write every ``chunk_ticks`` ticks to ``path/chunk_XXXXXX.npz``.
 
-    def __init__(self, path, chunk_ticks: int = 2000, overwrite: bool = True):
+    ``overwrite``: delete existing chunks in ``path`` (else append after them); ``compress``: zip the chunks
+    (a CassieSim tick is ~100 floats, 1.6 MB per simulated second uncompressed)."""
+
+    def __init__(self, path, chunk_ticks: int = 2000, overwrite: bool = True, compress: bool = False):
         if chunk_ticks < 1:
             raise ValueError(f"chunk_ticks must be >= 1, got {chunk_ticks}")
         self.path = Path(path)
@@ -34,6 +37,7 @@ class TickLogger:
                 f.unlink()
             existing = []
         self.chunk_ticks = int(chunk_ticks)
+        self.compress = bool(compress)
         self._chunk = len(existing)
         self._buffer: dict[str, list[np.ndarray]] = {}
         self._count = 0
@@ -60,7 +64,7 @@ class TickLogger:
         target = self.path / f"chunk_{self._chunk:06d}.npz"
         fd, tmp = tempfile.mkstemp(dir=self.path, prefix=".chunk.", suffix=".npz")
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
+            (np.savez_compressed if self.compress else np.savez)(fh, **arrays)
         os.replace(tmp, target)
         self._chunk += 1
         self.ticks_written += self._count

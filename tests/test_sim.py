@@ -293,7 +293,7 @@ def test_terrain_factories_and_validation():
 
 
 def test_logger_keeps_complete_chunks_when_interrupted(tmp_path):
-    log = TickLogger(tmp_path / "l", chunk_ticks=3)
+    log = TickLogger(tmp_path / "l", chunk_ticks=3, compress=True)
     for k in range(7):
         log.record(t=k * 0.1, q=np.full(4, k))
     data = read_log(tmp_path / "l")  # not closed: the two complete chunks are on disk
