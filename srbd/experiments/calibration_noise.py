@@ -52,7 +52,7 @@ class Config:
     camera_pitch_down_deg: float = 50.0
     camera_offset: tuple[float, ...] = (0.1, 0.0, 0.0)
     variances: tuple[float, ...] = (0.0, 0.001, 0.002, 0.003, 0.004, 0.005, 0.006, 0.007, 0.008, 0.009, 0.01)
-    samples: int = 400
+    samples: int = 2000
     check_std: float = 0.02
     renderer: str = "sim"
 
