@@ -147,13 +147,18 @@ class ResidualEstimatorConfig:
 _posv = lapack.get_lapack_funcs("posv", dtype=np.float64)
 
 
+_F64 = np.dtype(np.float64)
+_REAL = (int, float, np.integer, np.floating)
+
+
 def _chk(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     """``value`` as a real array of ``shape`` (no copy for float64 arrays) or ValueError."""
-    if type(value) is not np.ndarray or value.dtype != np.float64:
-        value = np.asarray(value)
-        if value.dtype.kind not in "biuf":
-            raise ValueError(f"{name} must be real numbers, got dtype {value.dtype}")
-        value = value.astype(np.float64)
+    if type(value) is np.ndarray and value.dtype is _F64 and value.shape == shape:
+        return value  # fast path
+    value = np.asarray(value)
+    if value.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be real numbers, got dtype {value.dtype}")
+    value = value.astype(np.float64)
     if value.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {value.shape}")
     return value
@@ -318,7 +323,7 @@ class ResidualEstimator:
 
         Raises ValueError on a wrong shape or a non-finite value; the estimator is then exactly unchanged.
         """
-        if not (isinstance(weight, int | float | np.floating) and 0.0 <= weight < math.inf):
+        if not (isinstance(weight, _REAL) and 0.0 <= weight < math.inf):
             raise ValueError(f"weight must be a finite number >= 0, got {weight!r}")
         # scratch only until validated
         self._vx[...] = _chk("x", x, (NX,))
