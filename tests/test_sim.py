@@ -162,12 +162,15 @@ def test_drop_falls_contacts_and_logs(tmp_path):
         assert not s.contact_forces()["left"].in_contact
         n = 0
         saw_contact = False
+        worst_loop = 0.0
         while not s.fallen and n < 4000:
             s.step(np.zeros(10))
             n += 1
+            worst_loop = max(worst_loop, s.loop_errors().max())
             c = s.contact_forces()
             saw_contact |= c["left"].in_contact and c["right"].in_contact
         assert s.fallen and "pelvis" in s.fall_reason
+        assert worst_loop < 1e-4  # through the impact (measured 3e-5 m)
         assert saw_contact
         kinds = [(e.foot, e.kind) for e in s.events]
         assert ("left", "touchdown") in kinds and ("right", "touchdown") in kinds
