@@ -512,3 +512,15 @@ def test_planner_on_sim_camera_over_potholes():
     fh = planner.query(hole[:2])
     assert fh.ok and fh.moved and terrain.height(fh.xyz[0], fh.xyz[1]) == 0.0
     assert fh.xyz[2] == pytest.approx(0.0, abs=1e-3)
+
+
+def test_map_follows_body_heading():
+    """The grid centre is the body position plus the offset rotated by the body's yaw."""
+    cfg = FootholdPlannerConfig(height_map=HeightMapConfig(extent=(1.0, 1.0), offset=(0.5, 0.0)))
+    pose = body_pose((1.0, 2.0, 1.0), (0.0, 0.0, np.pi / 2))  # facing +y
+    hm = FootholdPlanner(cfg).update(_depth(flat(0.0), pose=pose), CAM, EXTR, pose).height_map
+    center = hm.origin + 0.5 * hm.cell_size * np.array(hm.shape[::-1])
+    np.testing.assert_allclose(center, [1.0, 2.5], atol=hm.cell_size)
+    xs, ys = hm.centers()
+    known = np.isfinite(hm.heights)
+    assert ys[known].min() > 2.0  # the camera looks along +y: nothing measured behind the body
