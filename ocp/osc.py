@@ -171,6 +171,7 @@ class OscConfig:
     w_com: float = 10.0
     kp_com_xy: float = 100.0
     kd_com_xy: float = 20.0
+    w_com_sagittal: float = 1.0
     # swing foot points
     kp_swing: float = 900.0
     kd_swing: float = 60.0
@@ -180,7 +181,7 @@ class OscConfig:
     # posture of the actuated joints
     kp_posture: float = 100.0
     kd_posture: float = 20.0
-    w_posture: float = 0.05
+    w_posture: float = 0.005
     # constraint stabilization (Baumgarte): contact velocity damping, loop position/velocity gains
     kd_contact: float = 0.0
     kp_loop: float = 100.0
@@ -199,6 +200,7 @@ class OscConfig:
     cone: str = "pyramid"
     rank_tol: float = 1e-6
     fallback: bool = True
+    active_set_iterations: int = 40
     # impact-invariant projection (Yang & Posa 2021)
     impact_invariant: bool = False
     impact_window: float = 0.05
@@ -242,6 +244,7 @@ class OscStats:
 
     ticks: int = 0
     fast: int = 0
+    active_set: int = 0
     fallback: int = 0
     failed: int = 0
     clipped: int = 0
@@ -250,7 +253,8 @@ class OscStats:
     def summary(self) -> dict:
         t = np.asarray(self.times) if self.times else np.zeros(1)
         return {
-            "ticks": self.ticks, "fast_path": self.fast, "clarabel_fallback": self.fallback,
+            "ticks": self.ticks, "fast_path": self.fast, "active_set": self.active_set,
+            "clarabel_fallback": self.fallback,
             "infeasible": self.failed, "torque_clipped": self.clipped, "feasible_all": self.failed == 0,
             "tick_time_median_ms": float(np.median(t) * 1e3),
             "tick_time_p99_ms": float(np.percentile(t, 99) * 1e3),
@@ -343,8 +347,112 @@ class WholeBodyQp:
             return self._unpack(z, iv, ic, il, it, "kkt", True)
         if not cfg.fallback:
             return self._unpack(z, iv, ic, il, it, "kkt-infeasible", False)
+        if cfg.cone == "pyramid" and cfg.active_set_iterations > 0:
+            G, hg = self._inequalities(n, nv, nc, nl, na, tau_limit, fixed_tau)
+            z_as = self._active_set(H, g, A, b, G, hg, z)
+            if z_as is not None:
+                return self._unpack(z_as, iv, ic, il, it, "active-set", True)
         return self._clarabel(H, g, A, b, n, nv, nc, nl, na, tau_limit, fixed_tau, force_scale, z,
                               (iv, ic, il, it))
+
+    def _inequalities(self, n, nv, nc, nl, na, tau_limit, fixed_tau):
+        """Rows ``G z <= h``: friction pyramid (4 per point), minimum normal force, free torque limits."""
+        cfg = self.config
+        mu = cfg.friction / np.sqrt(2.0)
+        k = nc // 3
+        free = np.ones(na, bool)
+        if fixed_tau is not None and len(fixed_tau[0]):
+            free[np.asarray(fixed_tau[0])] = False
+        fi = np.flatnonzero(free)
+        G = np.zeros((5 * k + 2 * len(fi), n))
+        h = np.zeros(G.shape[0])
+        r = 0
+        for j in range(k):
+            cx, cy, cz = nv + 3 * j, nv + 3 * j + 1, nv + 3 * j + 2
+            for c, sgn in ((cx, 1.0), (cx, -1.0), (cy, 1.0), (cy, -1.0)):
+                G[r, c] = sgn
+                G[r, cz] = -mu
+                r += 1
+            G[r, cz] = -1.0
+            h[r] = -cfg.min_normal_force
+            r += 1
+        lim = np.asarray(tau_limit, float)[fi]
+        cols = nv + nc + nl + fi
+        G[r + np.arange(len(fi)), cols] = 1.0
+        h[r:r + len(fi)] = lim
+        r += len(fi)
+        G[r + np.arange(len(fi)), cols] = -1.0
+        h[r:r + len(fi)] = lim
+        return G, h
+
+    def _active_set(self, H, g, A, b, G, h, z, tol=1e-9):
+        """Exact solve of ``min ½zᵀHz + gᵀz, A z = b, G z <= h`` by the dual active-set method of Goldfarb
+        and Idnani (1983), started from the equality-constrained optimum ``z`` (the KKT solution).
+
+        The equalities are eliminated with a null-space basis (QR of ``Aᵀ``); each iteration adds the most
+        violated inequality, taking partial steps that drop constraints whose multiplier would turn
+        negative. Returns the optimum, or None (infeasible, or more than ``active_set_iterations`` additions;
+        Clarabel then solves the QP).
+        """
+        m = A.shape[0]
+        Q, R = np.linalg.qr(A.T, mode="complete")
+        Y, N = Q[:, :m], Q[:, m:]
+        z0 = Y @ scipy.linalg.solve_triangular(R[:m], b, trans="T")
+        Hr = N.T @ H @ N
+        gr = N.T @ (H @ z0 + g)
+        # constraints c_iᵀ y >= d_i  <=>  G z <= h
+        C = -(G @ N)
+        d = -(h - G @ z0)
+        scale = np.maximum(np.linalg.norm(C, axis=1), 1e-12)
+        C = C / scale[:, None]
+        d = d / scale
+        L = np.linalg.cholesky(Hr)
+        Hinv = scipy.linalg.cho_solve((L, True), np.eye(len(gr)))
+        y = -Hinv @ gr
+        active: list[int] = []
+        u = np.zeros(0)
+        for _ in range(self.config.active_set_iterations):
+            slack = C @ y - d
+            p = int(np.argmin(slack))
+            if slack[p] >= -tol:
+                return z0 + N @ y
+            up = 0.0
+            for _inner in range(len(d) + 1):
+                cp = C[p]
+                if active:
+                    NA = C[active].T
+                    M = NA.T @ Hinv @ NA
+                    Nstar = np.linalg.solve(M, NA.T @ Hinv)
+                    step = Hinv @ cp - Hinv @ NA @ (Nstar @ cp)
+                    r = Nstar @ cp
+                else:
+                    step = Hinv @ cp
+                    r = np.zeros(0)
+                pos = r > 1e-12
+                t1 = np.inf
+                k_drop = -1
+                if np.any(pos):
+                    ratios = np.where(pos, u / np.where(pos, r, 1.0), np.inf)
+                    k_drop = int(np.argmin(ratios))
+                    t1 = ratios[k_drop]
+                zc = step @ cp
+                t2 = np.inf if zc <= 1e-14 else -(cp @ y - d[p]) / zc
+                if not np.isfinite(t1) and not np.isfinite(t2):
+                    return None  # infeasible
+                t = min(t1, t2)
+                if np.isfinite(t2):
+                    y = y + t * step
+                u = u - t * r
+                up += t
+                if t2 <= t1:
+                    active.append(p)
+                    u = np.append(u, up)
+                    break
+                del active[k_drop]
+                u = np.delete(u, k_drop)
+            else:
+                return None
+        return None
 
     def _feasible(self, lam, tau, tau_limit, fixed_tau, tol=1e-9) -> bool:
         cfg = self.config
@@ -679,6 +787,8 @@ class LowLevelController:
         st.ticks += 1
         if sol.path == "kkt":
             st.fast += 1
+        elif sol.path == "active-set":
+            st.active_set += 1
         elif sol.ok:
             st.fallback += 1
         else:
@@ -727,27 +837,45 @@ class LowLevelController:
             a_xy = (-cfg.kp_com_xy * (self.com[:2] - xy) - cfg.kd_com_xy * (self.vcom[:2] - vd[:2])
                     - self.com_drift[:2])
             tasks.append((self.Jcom[:2], a_xy, cfg.w_com))
-        # swing foot points
+        elif cfg.w_com_sagittal > 0 and (plan.com_xy is not None or plan.com_velocity is not None):
+            # single stance: the foot can push a pitch moment, so the CoM along the heading is controllable
+            yaw = np.arctan2(R[1, 0], R[0, 0])
+            d = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+            e = 0.0 if plan.com_xy is None else d[:2] @ (self.com[:2] - np.asarray(plan.com_xy, float))
+            a_s = -cfg.kp_com_xy * e - cfg.kd_com_xy * (d @ (self.vcom - vd)) - d @ self.com_drift
+            tasks.append(((d @ self.Jcom)[None], np.array([a_s]), cfg.w_com_sagittal))
+        # swing foot: centre of its contact points along the swing trajectory, plus the foot kept level and
+        # aligned with the pelvis heading (rows of the toe-minus-heel vector)
         for foot in swing_feet:
             if plan.swing_target is None:
                 continue
+            pts = self.foot_points(foot)
+            kin = [self.point_kinematics(f, v) for f in pts]
+            center = np.mean([k[0] for k in kin], axis=0)
             if self._swing_foot != foot:
                 self._swing_foot = foot
                 self._swing_t0 = t if plan.liftoff_time is None else plan.liftoff_time
-                self._swing_start = {p: data.oMf[self._point_frames[p]].translation.copy()
-                                     for p in self.spec.feet[foot]}
+                self._swing_start = center.copy()
             t1 = plan.touchdown_time if plan.touchdown_time is not None else self._swing_t0 + 0.35
             apex = plan.swing_height if plan.swing_height is not None else cfg.swing_height
-            center0 = np.mean(list(self._swing_start.values()), axis=0)
-            target = np.asarray(plan.swing_target, float)
-            for p, start in self._swing_start.items():
-                offset = start - center0  # keep the foot's shape (toe/heel offsets) from lift-off, level
-                offset[2] = 0.0
-                pd, vdes, ades = swing_trajectory(start, target + offset, self._swing_t0, t1, t, apex,
-                                                  cfg.swing_down_speed)
-                x, J, vel, drift = self.point_kinematics(self._point_frames[p], v)
-                a = ades - cfg.kp_swing * (x - pd) - cfg.kd_swing * (vel - vdes) - drift
-                tasks.append((J, a, cfg.w_swing))
+            pd, vdes, ades = swing_trajectory(self._swing_start, np.asarray(plan.swing_target, float),
+                                              self._swing_t0, t1, t, apex, cfg.swing_down_speed)
+            J = np.mean([k[1] for k in kin], axis=0)
+            vel = np.mean([k[2] for k in kin], axis=0)
+            drift = np.mean([k[3] for k in kin], axis=0)
+            a = ades - cfg.kp_swing * (center - pd) - cfg.kd_swing * (vel - vdes) - drift
+            tasks.append((J, a, cfg.w_swing))
+            if len(kin) >= 2:
+                # toe - heel (first minus last point): zero z (level) and zero lateral (heading) component
+                yaw = np.arctan2(R[1, 0], R[0, 0])
+                lat = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+                rows = np.vstack([np.array([0.0, 0.0, 1.0]), lat])
+                dvec = kin[0][0] - kin[-1][0]
+                dJ = kin[0][1] - kin[-1][1]
+                dvel = kin[0][2] - kin[-1][2]
+                ddrift = kin[0][3] - kin[-1][3]
+                a_l = -cfg.kp_swing * (rows @ dvec) - cfg.kd_swing * (rows @ dvel) - rows @ ddrift
+                tasks.append((rows @ dJ, a_l, cfg.w_swing))
         if not swing_feet or plan.swing_target is None:
             if plan.stance == "double":
                 self._swing_foot = None

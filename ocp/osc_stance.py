@@ -161,6 +161,9 @@ class SteppingConfig:
     kd_height: float = 20.0
     velocity: tuple[float, float] = (0.0, 0.0)
     max_step: float = 0.25
+    home_gain: float = 1.0
+    max_home_velocity: float = 0.3
+    ds_shift: float = 0.5
 
 
 class SteppingController:
@@ -180,6 +183,9 @@ class SteppingController:
         self.fsm = StanceFSM(schedule, fsm_config)
         self.last_plan: LowLevelPlan | None = None
         self._target = None
+        self.last_target: np.ndarray | None = None
+        self.home: np.ndarray | None = None
+        self._t_last: float | None = None
 
     def _heading(self, q):
         R, _ = self.ctrl.base_pose()
@@ -192,18 +198,30 @@ class SteppingController:
         mode = self.fsm.update(t, normal_forces)
         ctrl.compute_terms(q, v)
         yaw = self._heading(q)
+        if self.home is None:
+            self.home = ctrl.com[:2].copy()
+        vcmd = np.asarray(cfg.velocity, float)
+        self.home = self.home + vcmd * (t - self._t_last) if self._t_last is not None else self.home
+        self._t_last = t
+        v_home = cfg.home_gain * (self.home - ctrl.com[:2])
+        nv_home = np.linalg.norm(v_home)
+        if nv_home > cfg.max_home_velocity:
+            v_home *= cfg.max_home_velocity / nv_home
         if mode == "double":
+            # shift the CoM towards the next stance foot before it takes the weight
+            mid = 0.5 * (ctrl.foot_position("left") + ctrl.foot_position("right"))[:2]
+            nxt = ctrl.foot_position(self.fsm.next_stance)[:2]
             plan = make_plan(stance="double", com_height=cfg.com_height, pelvis_rpy=[0, 0, yaw],
-                             com_velocity=[*cfg.velocity, 0.0])
+                             com_xy=mid + cfg.ds_shift * (nxt - mid), com_velocity=[*vcmd, 0.0])
             self._target = None
         else:
             swing = self.fsm.swing_foot()
             com, vcom = ctrl.com, ctrl.vcom
-            vcmd = np.asarray(cfg.velocity, float)
+            vdes = vcmd + v_home
             side = 1.0 if swing == "left" else -1.0
             lateral = np.array([-np.sin(yaw), np.cos(yaw)]) * side * cfg.step_width / 2
             tc = np.sqrt(max(com[2] - ctrl.foot_position(mode)[2], 0.3) / GRAVITY)
-            xy = com[:2] + cfg.capture_gain * (vcom[:2] - vcmd) * tc + vcmd * self.schedule.single_support / 2
+            xy = com[:2] + cfg.capture_gain * (vcom[:2] - vdes) * tc + vdes * self.schedule.single_support / 2
             d = xy - com[:2]
             n = np.linalg.norm(d)
             if n > cfg.max_step:
@@ -215,7 +233,9 @@ class SteppingController:
             plan = make_plan(stance=mode, force=[0.0, 0.0, max(fz, 0.0)], moment=np.zeros(3),
                              swing_target=target, liftoff_time=self.fsm.swing_start,
                              touchdown_time=self.fsm.planned_touchdown, swing_height=cfg.swing_height,
-                             com_height=cfg.com_height, pelvis_rpy=[0, 0, yaw])
+                             com_height=cfg.com_height, pelvis_rpy=[0, 0, yaw], com_xy=self.home,
+                             com_velocity=[*vdes, 0.0])
             self._target = target
+            self.last_target = target
         self.last_plan = plan
         return ctrl.update(t, q, v, plan)

@@ -95,18 +95,20 @@ def test_kkt_satisfies_dynamics_and_constraints(stance):
     _check_equations(ctrl, q, v, feet, 1e-9)
 
 
-def test_clarabel_fallback_matches_osqp_and_respects_cone():
+@pytest.mark.parametrize("iterations,path", [(0, "clarabel"), (40, "active-set")])
+def test_inequality_path_matches_osqp_and_respects_cone(iterations, path):
     osqp = pytest.importorskip("osqp")
     import scipy.sparse as sp
 
     spec, q, v = _toy(1)
-    cfg = OscConfig(kd_contact=0.0, kp_loop=0.0, kd_loop=0.0, friction=0.3, min_normal_force=5.0)
+    cfg = OscConfig(kd_contact=0.0, kp_loop=0.0, kd_loop=0.0, friction=0.3, min_normal_force=5.0,
+                    active_set_iterations=iterations)
     ctrl = LowLevelController(spec, cfg)
     # a strong lateral CoM demand forces the unconstrained optimum out of the friction pyramid
     plan = make_plan(stance="double", com_height=0.3, com_xy=[0.5, 0.5])
     ctrl.update(0.0, q, v, plan)
     sol = ctrl.last
-    assert sol.path == "clarabel"
+    assert sol.path == path
     f = sol.contact_forces
     mu = 0.3 / np.sqrt(2)
     assert np.all(f[:, 2] >= 5.0 - 1e-5)
@@ -121,6 +123,9 @@ def test_clarabel_fallback_matches_osqp_and_respects_cone():
         return orig(H, g, A, b, n, nv, nc, nl, na, *rest)
 
     ctrl.qp._clarabel = spy
+    ctrl.qp.config = OscConfig(**{**cfg.__dict__, "active_set_iterations": 0})
+    ctrl.update(0.0, q, v, plan)
+    ctrl.qp.config = cfg
     ctrl.update(0.0, q, v, plan)
     c = captured
     k = c["nc"] // 3

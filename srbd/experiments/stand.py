@@ -32,7 +32,7 @@ class Config:
 
     @classmethod
     def quick(cls) -> Config:
-        return cls(duration=1.5, push_time=0.5)
+        return cls(duration=1.0, push_time=0.4)
 
     def __post_init__(self):
         if not self.duration > 0 or not self.dt > 0:
