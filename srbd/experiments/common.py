@@ -58,7 +58,7 @@ def to_jsonable(obj: Any) -> Any:
 
 
 def write_json(path: Path, obj: Any) -> Path:
-    """Write ``obj`` as JSON atomically (temp file + rename), so an interrupted run never leaves half a file."""
+    """Write ``obj`` as JSON atomically (temp file + rename): an interrupted run never leaves half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -93,7 +93,7 @@ def machine_info() -> dict[str, Any]:
         "python": platform.python_version(),
         "platform": platform.platform(),
         "versions": versions,
-        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     }
 
 
@@ -179,7 +179,9 @@ def experiment_main(
     """Parse the command line, run the experiment, write ``OUT/<name>.json``; returns the record."""
     parser = build_parser(name, config_cls, doc)
     args = parser.parse_args(argv)
-    overrides = {k[len("cfg__"):]: v for k, v in vars(args).items() if k.startswith("cfg__") and v is not None}
+    overrides = {
+        k[len("cfg__"):]: v for k, v in vars(args).items() if k.startswith("cfg__") and v is not None
+    }
     base = config_cls.quick() if args.quick else config_cls()
     config = config_from_overrides(config_cls, base, overrides)
     out = args.out if args.out is not None else RESULTS_ROOT / name
@@ -199,7 +201,7 @@ def run_experiment(
     """Run ``run(config, out, seed, progress=...)`` and save metrics, config and machine to JSON."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    started = _dt.datetime.now(_dt.timezone.utc)
+    started = _dt.datetime.now(_dt.UTC)
     metrics = run(config, out, seed, progress=progress)
     record = {
         "experiment": name,
@@ -207,7 +209,7 @@ def run_experiment(
         "quick": quick,
         "config": config,
         "metrics": metrics,
-        "wall_time_s": (_dt.datetime.now(_dt.timezone.utc) - started).total_seconds(),
+        "wall_time_s": (_dt.datetime.now(_dt.UTC) - started).total_seconds(),
         "machine": machine_info(),
         "command": " ".join([Path(sys.executable).name, "-m", f"srbd.experiments.{name}", *sys.argv[1:]]),
     }
