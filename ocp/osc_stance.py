@@ -48,12 +48,14 @@ class StepSchedule:
 class FsmConfig:
     """``touchdown_force`` (N normal force that counts as contact), ``min_swing_fraction`` (a contact before
     this fraction of the swing is ignored), ``max_late`` (s a late touchdown may extend single stance),
-    ``use_contact`` (False: switch on the schedule only)."""
+    ``use_contact`` (False: switch on the schedule only), ``on_time_tolerance`` (s; a touchdown closer than
+    this to the plan counts as on time)."""
 
     touchdown_force: float = 30.0
     min_swing_fraction: float = 0.5
     max_late: float = 0.15
     use_contact: bool = True
+    on_time_tolerance: float = 0.01
 
     def __post_init__(self):
         if self.touchdown_force < 0 or not 0 <= self.min_swing_fraction <= 1 or self.max_late < 0:
@@ -67,7 +69,9 @@ class StanceFSM:
     planned time (after the double-support phase) and ends at the swing foot's touchdown: early if the swing
     foot's force exceeds ``touchdown_force`` after ``min_swing_fraction`` of the swing, late (the phase is
     extended, up to ``max_late``) if it has not touched down at the planned time. Every switch is recorded
-    in ``events`` as ``(t, kind, foot)`` with kinds ``liftoff``, ``touchdown``, ``early``, ``late``.
+    in ``events`` as ``(t, kind, foot)``: ``liftoff``; ``touchdown`` (on time), ``early``, ``late`` (from the
+    contact force), ``forced`` (no contact by ``max_late`` after the plan), ``scheduled`` (``use_contact``
+    False: on the schedule whatever the forces).
     """
 
     def __init__(self, schedule: StepSchedule, config: FsmConfig | None = None):
@@ -104,14 +108,12 @@ class StanceFSM:
         kind = None
         if cfg.use_contact:
             if touched and frac >= cfg.min_swing_fraction:
-                kind = "early" if t < self.planned_touchdown - 1e-9 else "touchdown"
-                kind = "touchdown" if abs(t - self.planned_touchdown) < 0.01 else kind
-                if t > self.planned_touchdown + 0.01:
-                    kind = "late"
-            elif t >= self.planned_touchdown + cfg.max_late:
-                kind = "late"
+                dt = t - self.planned_touchdown
+                kind = "touchdown" if abs(dt) <= cfg.on_time_tolerance else ("early" if dt < 0 else "late")
+            elif t >= self.planned_touchdown + cfg.max_late - 1e-12:
+                kind = "forced"
         elif t >= self.planned_touchdown - 1e-12:
-            kind = "touchdown"
+            kind = "scheduled"
         if kind is not None:
             self.events.append((t, kind, swing))
             self.steps += 1

@@ -130,7 +130,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "fall_reason": sim.fall_reason,
         "duration_s": float(sim.time),
         "steps": int(stepper.fsm.steps),
-        "touchdowns": {k: kinds.count(k) for k in ("touchdown", "early", "late")},
+        "touchdowns": {k: kinds.count(k) for k in ("touchdown", "early", "late", "forced", "scheduled")},
         "control_rate_hz": 1.0 / config.dt,
         "zero_order_hold": False,
         "foothold_error_median_m": float(np.median(fh_err)) if fh_err else None,
