@@ -46,7 +46,9 @@ class MpcConfig:
     Residuals: ``residual_structure`` "dense" (every entry of Â, B̂, b̂ a parameter) or "sparse" (only the
     structural pattern of the nominal model, ``SrbdModel.feature_mask``; fewer non-zeros, entries outside it
     are dropped and reported).
-    Solvers: Clarabel tolerance ``clarabel_tol`` (gap and feasibility), OSQP ``osqp_eps`` (abs and rel) with
+    Solvers: Clarabel tolerance ``clarabel_tol`` (gap and feasibility) and ``clarabel_refinement``
+    (iterative refinement of the KKT solves: off by default, it costs ~1/3 of the solve time here and the
+    termination criteria still hold the tolerance), OSQP ``osqp_eps`` (abs and rel) with
     ``osqp_polishing``; ``max_iter`` for both (OSQP: ``osqp_max_iter``).
     """
 
@@ -69,6 +71,7 @@ class MpcConfig:
     moment_scale: float = 0.1
     residual_structure: str = "dense"
     clarabel_tol: float = 1e-7
+    clarabel_refinement: bool = False
     max_iter: int = 50
     osqp_eps: float = 1e-7
     osqp_polishing: bool = True

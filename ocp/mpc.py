@@ -105,9 +105,11 @@ def _residual_stack(residuals: Any, plan: GaitPlan, T: int, M: int) -> np.ndarra
 
 class SrbdMpc:
     """Collocation MPC for the SRBD (see the module docstring); ``solver`` "clarabel" or "osqp" (OSQP needs
-    ``config.cone == "pyramid"``)."""
+    ``config.cone == "pyramid"``). ``rebuild_solver=True`` sets a new solver up on every step instead of
+    updating the numbers (only to benchmark the difference)."""
 
-    def __init__(self, model: SrbdModel, config: MpcConfig | None = None, solver: str = "clarabel"):
+    def __init__(self, model: SrbdModel, config: MpcConfig | None = None, solver: str = "clarabel",
+                 rebuild_solver: bool = False):
         if not isinstance(model, SrbdModel):
             raise ValueError(f"model must be an srbd.SrbdModel, got {type(model).__name__}")
         config = MpcConfig() if config is None else config
@@ -120,6 +122,7 @@ class SrbdMpc:
         self.model = model
         self.config = config
         self.solver_name = solver
+        self.rebuild_solver = bool(rebuild_solver)
         self.gait = config.gait
         self.qp = CollocationQp(model, config)
         self.T, self.K, self.M = self.qp.T, self.qp.K, self.qp.M
@@ -262,7 +265,10 @@ class SrbdMpc:
             return self._fallback(plan, x0, "invalid_input", start)
         self.qp.refresh()
         refreshed = time.perf_counter()
-        self.adapter.update(q=self.qp.q, A_data=self.qp.A_data, b=self.qp.b)
+        if self.rebuild_solver:
+            self.adapter = make_adapter(self.qp.qp_data(), self.solver_name, self.config)
+        else:
+            self.adapter.update(q=self.qp.q, A_data=self.qp.A_data, b=self.qp.b)
         try:
             result = self.adapter.solve()
         except Exception as exc:  # solver panics are reported, not raised

@@ -50,12 +50,13 @@ class ClarabelAdapter:
     """Clarabel interior point on ``data``; ``update(q, A_data, b)`` then ``solve()``.
 
     Presolve and zero-dropping are off so that data updates keep the pattern (DESIGN §7); ``tol`` sets the
-    gap and feasibility tolerances.
+    gap and feasibility tolerances; ``refinement`` toggles iterative refinement of the KKT solves.
     """
 
     name = "clarabel"
 
-    def __init__(self, data: QpData, tol: float = 1e-7, max_iter: int = 50, time_limit: float = np.inf):
+    def __init__(self, data: QpData, tol: float = 1e-7, max_iter: int = 50, time_limit: float = np.inf,
+                 refinement: bool = True):
         import clarabel
 
         self._clarabel = clarabel
@@ -68,6 +69,7 @@ class ClarabelAdapter:
         settings.tol_gap_rel = tol
         settings.tol_feas = tol
         settings.max_iter = int(max_iter)
+        settings.iterative_refinement_enable = bool(refinement)
         if np.isfinite(time_limit):
             settings.time_limit = float(time_limit)
         cones = []
@@ -193,7 +195,8 @@ class OsqpAdapter:
 def make_adapter(data: QpData, solver: str, config) -> ClarabelAdapter | OsqpAdapter:
     """Adapter named ``solver`` ("clarabel"/"osqp") with the tolerances of an ``MpcConfig``."""
     if solver == "clarabel":
-        return ClarabelAdapter(data, tol=config.clarabel_tol, max_iter=config.max_iter)
+        return ClarabelAdapter(data, tol=config.clarabel_tol, max_iter=config.max_iter,
+                               refinement=config.clarabel_refinement)
     if solver == "osqp":
         return OsqpAdapter(data, eps=config.osqp_eps, polishing=config.osqp_polishing,
                            max_iter=config.osqp_max_iter)
