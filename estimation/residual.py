@@ -249,18 +249,21 @@ class ResidualEstimator:
             for j in rows_of[owner[a]]:
                 idx_r[j, a] = (NZ + j) * NZ + feats[a]
         pos = {(owner[a], feats[a]): a for a in range(d)}
-        idx_w = np.full((NY, NZ), NY * d, dtype=np.intp)  # -> the padded zero of _Rflat
+        idx_w = np.full((NY, NZ), d * d + NY * d, dtype=np.intp)  # -> the padded zero of _KR
         for k, rows in enumerate(rows_of):
             for j in rows:
                 for f in np.flatnonzero(self.pattern[j]):
-                    idx_w[j, f] = j * d + pos[(k, int(f))]
+                    idx_w[j, f] = d * d + j * d + pos[(k, int(f))]
         self._dense = len(rows_of) == 1 and d == NZ
         self._d = d
-        self._idx_k, self._idx_r, self._idx_w = idx_k, idx_r, idx_w
-        self._K = np.empty((d, d))
-        self._KT = self._K.T
-        self._Rflat = np.zeros(NY * d + 1)
-        self._RT = self._Rflat[:-1].reshape(NY, d)
+        self._idx_kr = np.concatenate([idx_k.ravel(), idx_r.ravel()])
+        self._idx_w = idx_w
+        # one flat buffer [K (d x d) | RT (12 x d) | 0], filled by one gather (for dense it is M itself)
+        self._KR = np.zeros(d * d + NY * d + 1)
+        self._KR_body, self._M_body = self._KR[:-1], self._Mflat[:-1]
+        self._K = self._KR[:d * d].reshape(d, d)
+        self._KT = self._K.T  # symmetric: its F-ordered transpose is the same matrix
+        self._RT = self._KR[d * d:-1].reshape(NY, d)
         self._RTT = self._RT.T  # F-ordered d x 12: right-hand side in, solution out (LAPACK in place)
 
     # ------------------------------------------------------------------ state
@@ -448,27 +451,23 @@ class ResidualEstimator:
             self._dirty = True
 
     # ------------------------------------------------------------------ solve
-    def _solve(self) -> np.ndarray:
-        K, RT = self._K, self._RT
+    def _gather(self) -> None:
+        """Fill [K | RT] from M: for dense a plain copy (M = [G; H^T] has that layout), else one gather."""
         if self._dense:
-            K[...] = self._M[:NZ]
-            RT[...] = self._M[NZ:]
+            self._KR_body[...] = self._M_body
         else:
-            np.take(self._Mflat, self._idx_k, out=K, mode="clip")
-            np.take(self._Mflat, self._idx_r, out=RT, mode="clip")
+            np.take(self._Mflat, self._idx_kr, out=self._KR_body, mode="clip")
+
+    def _solve(self) -> np.ndarray:
+        self._gather()
         # Cholesky factorisation and solve in one LAPACK call (dposv = potrf + potrs), in place
         _, x, info = _posv(self._KT, self._RTT, lower=0, overwrite_a=1, overwrite_b=1)
         if info != 0:  # only with ridge ~ 0 and unexciting data: minimum-norm least squares instead
-            if self._dense:
-                K[...] = self._M[:NZ]
-                RT[...] = self._M[NZ:]
-            else:
-                np.take(self._Mflat, self._idx_k, out=K, mode="clip")
-                np.take(self._Mflat, self._idx_r, out=RT, mode="clip")
-            x = np.linalg.lstsq(K, self._RTT, rcond=None)[0]
+            self._gather()
+            x = np.linalg.lstsq(self._K, self._RTT, rcond=None)[0]
         if x is not self._RTT:
             self._RTT[...] = x
-        W = RT.copy() if self._dense else np.take(self._Rflat, self._idx_w)
+        W = self._RT.copy() if self._dense else np.take(self._KR, self._idx_w)
         W.flags.writeable = False
         return W
 
