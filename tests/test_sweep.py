@@ -88,11 +88,11 @@ def test_spec_errors_are_clear(tmp_path):
 
 
 def test_shipped_specs_parse_and_match_their_experiment():
-    counts = {"residual_accuracy_grid": 4 * 3, "walk_terrain_push": None, "calibration_noise_mc": None}
+    counts = {"residual_accuracy_grid": 4 * 3, "walk_terrain_push": 10 * 5, "calibration_noise_mc": 4 * 3}
+    assert {p.stem for p in sweep.SPECS_DIR.glob("*.yaml")} == set(counts)
     for name, n_points in counts.items():
         spec = sweep.load_spec(name)
-        if n_points is not None:
-            assert len(spec.points()) == n_points
+        assert len(spec.points()) == n_points
         try:
             module = sweep.import_experiment(spec.experiment)
         except ModuleNotFoundError:

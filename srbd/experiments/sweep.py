@@ -41,6 +41,7 @@ import dataclasses
 import datetime as _dt
 import hashlib
 import importlib
+import importlib.util
 import itertools
 import json
 import math
@@ -78,6 +79,8 @@ MANIFEST_FILE = "manifest.json"
 CSV_FILE = "sweep.csv"
 DISTRIBUTIONS = ("uniform", "loguniform", "randint", "choice")
 BACKENDS = ("auto", "ray", "pool")
+#: This repository's top-level packages, uploaded to Ray workers with ``--ship-code``.
+SHIPPED_PACKAGES = ("srbd", "ocp", "estimation", "perception", "sim")
 #: Environment of every worker: one BLAS/OpenMP thread each, so K workers use K cores, not K x cores.
 THREAD_ENV = {
     "OMP_NUM_THREADS": "1",
@@ -607,14 +610,8 @@ def _run_ray(tasks: list[dict[str, Any]], workers: int, address: str | None, shi
 
     runtime_env: dict[str, Any] = {"env_vars": dict(THREAD_ENV)}
     if ship_code:
-        import estimation
-        import ocp
-        import perception
-        import sim
-        import srbd
-
-        packages = (srbd, ocp, estimation, perception, sim)
-        runtime_env["py_modules"] = [Path(m.__file__).parent for m in packages]
+        packages = [importlib.util.find_spec(name) for name in SHIPPED_PACKAGES]
+        runtime_env["py_modules"] = [str(Path(p.origin).parent) for p in packages if p and p.origin]
     extra_paths = sorted({p for t in tasks for p in t["pythonpath"]})
     if extra_paths:
         runtime_env["env_vars"]["PYTHONPATH"] = os.pathsep.join(extra_paths)
@@ -756,6 +753,10 @@ def success(result: dict[str, Any] | None) -> bool:
     return not bool((result.get("metrics") or {}).get("fell", False))
 
 
+def _hashable(value: Any) -> Any:
+    return tuple(_hashable(v) for v in value) if isinstance(value, list) else value
+
+
 def load_rows(out: Path) -> tuple[list[str], list[dict[str, Any]]]:
     """The swept parameter names and one row per run of the manifest (``status: pending`` if not run)."""
     out = Path(out)
@@ -764,7 +765,8 @@ def load_rows(out: Path) -> tuple[list[str], list[dict[str, Any]]]:
     rows = []
     for run in manifest["runs"]:
         result = read_result(out, run["key"])
-        row: dict[str, Any] = {"key": run["key"], "seed": run["seed"], **run["params"]}
+        params = {k: _hashable(v) for k, v in run["params"].items()}
+        row: dict[str, Any] = {"key": run["key"], "seed": run["seed"], **params}
         row["status"] = result.get("status", "error") if result else "pending"
         row["success"] = success(result) if result else None
         row["wall_time_s"] = result.get("wall_time_s") if result else None
@@ -824,8 +826,10 @@ def _is_number(v: Any) -> bool:
 
 
 def _metric_kinds(rows: list[dict[str, Any]], exclude: set[str]) -> dict[str, str]:
-    """Plottable metric columns: ``"rate"`` for booleans, ``"mean"`` for numbers."""
+    """Plottable metric columns: ``"rate"`` for booleans, ``"mean"`` for numbers; metrics with the same value
+    in every finished run are left out of the plots (they stay in the CSV)."""
     kinds: dict[str, str] = {}
+    seen: dict[str, set] = {}
     for row in rows:
         if row["status"] != "ok":
             continue
@@ -836,7 +840,9 @@ def _metric_kinds(rows: list[dict[str, Any]], exclude: set[str]) -> dict[str, st
             if kinds.get(k, kind) != kind:
                 kind = "other"
             kinds[k] = kind
-    return {k: v for k, v in kinds.items() if v != "other"}
+            if len(seen.setdefault(k, set())) < 2:
+                seen[k].add(v)
+    return {k: v for k, v in kinds.items() if v != "other" and len(seen[k]) > 1}
 
 
 def looks_logarithmic(values: Sequence[float]) -> bool:
@@ -881,6 +887,7 @@ def plot_parameter(param: str, swept: list[str], rows: list[dict[str, Any]], kin
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     done = [r for r in rows if r["status"] != "pending"]
     xs, level_of, log, labels = _group_positions([r[param] for r in done], log=log)
@@ -889,7 +896,8 @@ def plot_parameter(param: str, swept: list[str], rows: list[dict[str, Any]], kin
     panels = [("success rate", "rate")] + sorted(kinds.items())
     ncols = min(3, len(panels))
     nrows = math.ceil(len(panels) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.4 * nrows), squeeze=False)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.4 * nrows), squeeze=False,
+                             layout="constrained")
     categorical = not all(_is_number(x) for x in xs) or labels and not _is_number(done[0][param])
     for ax, (metric, kind) in zip(axes.flat, panels):
         for j, hv in enumerate(hue_values):
@@ -921,6 +929,8 @@ def plot_parameter(param: str, swept: list[str], rows: list[dict[str, Any]], kin
             ax.set_xticks(range(len(xs)), labels)
         elif log:
             ax.set_xscale("log")
+            ax.set_xticks(xs, labels)
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         if kind == "rate":
             ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
@@ -931,7 +941,6 @@ def plot_parameter(param: str, swept: list[str], rows: list[dict[str, Any]], kin
     others = [p for p in swept if p not in (param, hue)]
     fig.suptitle(f"{len(done)} runs; averaged over seeds" + (f" and {', '.join(others)}" if others else ""),
                  fontsize=10)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -944,6 +953,7 @@ def plot_summary(rows: list[dict[str, Any]], kinds: dict[str, str], path: Path) 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     done = [r for r in rows if r["status"] != "pending"]
     ok = [r for r in done if r["status"] == "ok"]
@@ -951,7 +961,8 @@ def plot_summary(rows: list[dict[str, Any]], kinds: dict[str, str], path: Path) 
     panels = sorted(kinds.items())
     ncols = max(1, min(3, len(panels)))
     nrows = max(1, math.ceil(len(panels) / ncols))
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.4 * nrows), squeeze=False)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.4 * nrows), squeeze=False,
+                             layout="constrained")
     for ax, (metric, kind) in zip(axes.flat, panels):
         vals = [r[metric] for r in ok if r.get(metric) is not None]
         if kind == "rate":
@@ -970,7 +981,6 @@ def plot_summary(rows: list[dict[str, Any]], kinds: dict[str, str], path: Path) 
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     fig.suptitle(f"{len(done)} runs, success rate {rate:.2f} (Wilson 95 % [{lo:.2f}, {hi:.2f}])", fontsize=10)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
