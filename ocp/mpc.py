@@ -59,6 +59,10 @@ class MpcSolution:
     solver_time: float = 0.0
     info: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
 
+    def __post_init__(self) -> None:
+        for name in ("x", "u", "footholds", "x0", "knot_times", "interval_mode", "swing_target"):
+            getattr(self, name).setflags(write=False)
+
     @property
     def ok(self) -> bool:
         """This solve produced a fresh plan (status solved or solved_inaccurate)."""

@@ -391,3 +391,16 @@ def test_closed_loop_walks_on_the_nonlinear_srbd(params, model):
         assert np.abs(x[3:5]).max() < 0.1 and abs(x[2] - params.com[2]) < 0.1
     assert x[0] / duration == pytest.approx(0.5 * (duration - 0.5) / duration, abs=0.1)
     assert abs(x[6] - 0.5) < 0.15
+
+
+def test_benchmark_function_reports_numbers(params):
+    """Smoke test of the latency benchmark (no timing assertion): every step solved, close to the tight
+    reference."""
+    from ocp.benchmark import mpc_latency
+
+    r = mpc_latency(modes=2, knots=3, solver="clarabel", cone="soc", repeats=6, params=params)
+    for key in ("median_ms", "p99_ms", "median_cpu_ms", "iterations", "force_err_N", "n", "nnz_A"):
+        assert key in r
+    assert r["statuses"] == {"solved": 6}
+    assert r["force_err_max_N"] < 1.0
+    assert r["median_ms"] > 0
