@@ -229,13 +229,7 @@ class CassieSim:
             p.changeDynamics(self.robot, i, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
                              restitution=self.config.restitution)
         movable = self.map.movable_bullet
-        scalar = [i for i in movable if p.getJointInfo(self.robot, i)[2] != pb.JOINT_SPHERICAL]
-        p.setJointMotorControlArray(self.robot, scalar, pb.VELOCITY_CONTROL, forces=[0.0] * len(scalar))
-        for i in movable:
-            if p.getJointInfo(self.robot, i)[2] == pb.JOINT_SPHERICAL:
-                p.setJointMotorControlMultiDof(self.robot, i, pb.POSITION_CONTROL,
-                                               targetPosition=[0, 0, 0, 1], positionGain=0, velocityGain=0,
-                                               force=[0, 0, 0])
+        p.setJointMotorControlArray(self.robot, movable, pb.VELOCITY_CONTROL, forces=[0.0] * len(movable))
         self.actuated = list(c.actuated_joints)
         self.actuated_bullet = [self.map.bullet_index(j) for j in self.actuated]
         self.torque_limits = np.asarray(c.torque_limits, dtype=float).reshape(-1)

@@ -4,9 +4,9 @@ Pinocchio (free flyer): ``q = [p (3), quat xyzw (4), joints]`` with ``p`` the ro
 the world, ``v = [v_local (3), ω_local (3), joints]``, the base twist expressed in the root link frame.
 PyBullet: the base pose and velocity refer to the base's *inertial* (centre-of-mass, principal-axis)
 frame, linear and angular velocity in world coordinates; joints are addressed by index. This module
-converts both ways; revolute/prismatic joints map one-to-one by name, spherical joints map Pinocchio's
-``JointModelSpherical`` (quaternion xyzw, angular velocity in the child frame) to PyBullet's
-``JOINT_SPHERICAL`` multi-DoF state. Joints PyBullet has but Pinocchio lacks (fixed) are ignored.
+converts both ways; revolute/prismatic joints map one-to-one by name (other joint types raise
+ValueError: Cassie's ball joints are three revolutes). Joints PyBullet has but Pinocchio lacks (fixed)
+are ignored.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ class BulletPinocchioMap:
             info = client.getJointInfo(body, i)
             self.link_index[info[12].decode()] = i
             bullet_joints[info[1].decode()] = (i, info[2])
-        scalar, spherical = [], []
+        scalar = []
         for j in range(2, model.njoints):
             name = model.names[j]
             jm = model.joints[j]
@@ -82,13 +82,10 @@ class BulletPinocchioMap:
             joint = _Joint(name, bi, jm.idx_q, jm.idx_v, jm.nq, jm.nv)
             if jm.nq == 1 and jm.nv == 1 and btype in (pb.JOINT_REVOLUTE, pb.JOINT_PRISMATIC):
                 scalar.append(joint)
-            elif jm.nq == 4 and jm.nv == 3 and btype == pb.JOINT_SPHERICAL:
-                spherical.append(joint)
             else:
                 raise ValueError(f"joint {name!r}: Pinocchio {jm.shortname()} vs PyBullet type {btype}: "
                                  "unsupported")
         self.scalar = tuple(scalar)
-        self.spherical = tuple(spherical)
         self.scalar_bullet = [j.bullet for j in scalar]
         self.scalar_q = np.array([j.idx_q for j in scalar], dtype=int)
         self.scalar_v = np.array([j.idx_v for j in scalar], dtype=int)
@@ -101,7 +98,7 @@ class BulletPinocchioMap:
     # ------------------------------------------------------------------ names
     def bullet_index(self, joint_name: str) -> int:
         """PyBullet joint index of a Pinocchio joint name."""
-        for j in (*self.scalar, *self.spherical):
+        for j in self.scalar:
             if j.name == joint_name:
                 return j.bullet
         raise KeyError(joint_name)
@@ -138,10 +135,6 @@ class BulletPinocchioMap:
             states = p.getJointStates(self.body, self.scalar_bullet)
             q[self.scalar_q] = [s[0] for s in states]
             v[self.scalar_v] = [s[1] for s in states]
-        for j in self.spherical:
-            s = p.getJointStateMultiDof(self.body, j.bullet)
-            q[j.idx_q:j.idx_q + 4] = s[0]
-            v[j.idx_v:j.idx_v + 3] = s[1]
         return q, v
 
     def write(self, q, v=None) -> None:
@@ -164,7 +157,3 @@ class BulletPinocchioMap:
         p.resetBaseVelocity(self.body, v_com, w)
         for j in self.scalar:
             p.resetJointState(self.body, j.bullet, q[j.idx_q], v[j.idx_v])
-        for j in self.spherical:
-            quat_j = q[j.idx_q:j.idx_q + 4]
-            p.resetJointStateMultiDof(self.body, j.bullet, list(quat_j / np.linalg.norm(quat_j)),
-                                      list(v[j.idx_v:j.idx_v + 3]))
