@@ -483,6 +483,12 @@ class ResidualEstimator:
         W = self.coefficients()
         return W[:, :NXR], W[:, NXR:NZ - 1], W[:, NZ - 1]
 
+    def corrected_model(self, A, B, b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The residual-corrected affine model ``(A + A_hat, B + B_hat, b + b_hat)`` (new arrays)."""
+        A_hat, B_hat, b_hat = self.estimate()
+        A, B, b = _chk("A", A, (NY, NXR)), _chk("B", B, (NY, NU)), _chk("b", b, (NY,))
+        return A + A_hat, B + B_hat, b + b_hat
+
     def predict(self, x, r, u, A, B, b) -> np.ndarray:
         """Corrected ``xdot = (A + A_hat)[x; r] + (B + B_hat) u + b + b_hat`` (12,). Rejects bad input."""
         W = self.coefficients()

@@ -360,6 +360,10 @@ def test_estimate_outputs_shapes_readonly_and_predict():
     x, r, u = rng.standard_normal(12), rng.standard_normal(3), rng.standard_normal(5)
     expected = (A + A_hat) @ np.concatenate([x, r]) + (B + B_hat) @ u + b + b_hat
     np.testing.assert_allclose(est.predict(x, r, u, A, B, b), expected, rtol=1e-12, atol=1e-12)
+    Ac, Bc, bc = est.corrected_model(A, B, b)
+    np.testing.assert_allclose(Ac @ np.concatenate([x, r]) + Bc @ u + bc, expected, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError):
+        est.corrected_model(A.T, B, b)
     # estimate is cached until new data arrives, then a fresh array
     assert est.coefficients() is est.coefficients()
     first = coeffs(est).copy()
