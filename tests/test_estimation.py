@@ -429,3 +429,59 @@ def test_estimation_imports_no_simulator_or_robot_library():
             "bad = [m for m in ('pybullet', 'pinocchio', 'casadi', 'srbd', 'sim') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+class _ReferenceEstimator:
+    """Plain-list reimplementation of the documented semantics (window, weights, impact reweighting)."""
+
+    def __init__(self, window, ridge, handling, impact_window, impact_weight, pattern):
+        self.window, self.ridge, self.pattern = window, ridge, pattern
+        self.factor = {"none": 1.0, "downweight": impact_weight, "skip": 0.0}[handling]
+        self.before, self.after = impact_window
+        self.Z, self.Y, self.w = [], [], []
+        self.until = -1
+
+    def add(self, z, y, weight):
+        if len(self.w) < self.until:
+            weight *= self.factor
+        self.Z.append(z), self.Y.append(y), self.w.append(weight)
+
+    def mark_impact(self):
+        n = len(self.w)
+        held = min(n, self.window)
+        for k in range(max(n - min(self.before, held), self.until), n):
+            self.w[k] *= self.factor
+        self.until = max(self.until, n + self.after)
+
+    def coefficients(self):
+        if not self.w:
+            return np.zeros((12, NZ))
+        k = self.window
+        return batch_ridge(np.array(self.Z[-k:]), np.array(self.Y[-k:]), self.ridge, self.w[-k:],
+                           self.pattern)
+
+
+@pytest.mark.parametrize("window", [1, 5, 40])
+@pytest.mark.parametrize("structure", ["dense", "sparse"])
+@pytest.mark.parametrize("refactor_every", [None, 3])
+@pytest.mark.parametrize("handling", ["none", "downweight", "skip"])
+def test_random_operation_sequences_match_reference(window, structure, refactor_every, handling):
+    """Random weights and impacts, windows from 1 up: equal to a plain-list reimplementation + batch lstsq."""
+    rng = np.random.default_rng(100 + window)
+    A, B, b = nominal_model(rng)
+    kwargs = dict(window=window, ridge=0.3, impact_handling=handling, impact_window=(3, 4),
+                  impact_weight=0.25)
+    est = ResidualEstimator(structure, refactor_every=refactor_every, **kwargs)
+    ref = _ReferenceEstimator(window, 0.3, handling, (3, 4), 0.25, sparsity_pattern(structure))
+    data = samples(rng, 150, A, B, b, true_residual(rng), noise=0.2)
+    Z, Y = features_labels(data, A, B, b)
+    for k, s in enumerate(data):
+        if rng.random() < 0.05:
+            est.mark_impact()
+            ref.mark_impact()
+        weight = float(rng.choice([0.0, 0.5, 1.0, 3.0]))
+        est.add(*s, A, B, b, weight=weight)
+        ref.add(Z[k], Y[k], weight)
+        if k % 10 == 0 or k > 140:
+            W_ref = ref.coefficients()
+            assert np.linalg.norm(coeffs(est) - W_ref) <= 1e-10 * max(np.linalg.norm(W_ref), 1e-3), k
