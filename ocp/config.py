@@ -42,7 +42,9 @@ class MpcConfig:
     Constraints: friction ``mu``; ``cone`` "soc" (exact ‖f_xy‖ ≤ μ f_z) or "pyramid" (inscribed,
     |f_x|, |f_y| ≤ μ/√2 f_z); ``fz_min``/``fz_max`` (N); ``tau_max`` (|τ_y|, |τ_z| bounds, N m); foothold
     reach box ``reach_lower``/``reach_upper`` (m) about the nominal left-foot offset r*_left − p* (mirrored
-    in y for the right foot), enforced at the touchdown and lift-off knots of every planned mode.
+    in y for the right foot), enforced at the touchdown and lift-off knots of every planned mode; a foothold
+    given to ``solve(footholds=...)`` (e.g. moved by perception) is pinned to ± ``foothold_tolerance`` (m) in
+    x and y, the others may lie anywhere within ± ``free_region`` (m) of their nominal position.
     Residuals: ``residual_structure`` "dense" (every entry of Â, B̂, b̂ a parameter) or "sparse" (only the
     structural pattern of the nominal model, ``SrbdModel.feature_mask``; fewer non-zeros, entries outside it
     are dropped and reported).
@@ -69,6 +71,8 @@ class MpcConfig:
     reach_lower: tuple[float, float, float] = (-0.4, -0.05, -0.15)
     reach_upper: tuple[float, float, float] = (0.4, 0.15, 0.1)
     moment_scale: float = 0.1
+    foothold_tolerance: float = 0.005
+    free_region: float = 5.0
     residual_structure: str = "dense"
     clarabel_tol: float = 1e-7
     clarabel_refinement: bool = False
@@ -100,6 +104,10 @@ class MpcConfig:
             raise ValueError(f"cone must be one of {CONES}, got {self.cone!r}")
         if not (0 <= self.fz_min < self.fz_max and np.isfinite(self.fz_max)):
             raise ValueError(f"need 0 <= fz_min < fz_max < inf (N), got {self.fz_min}, {self.fz_max}")
+        for name in ("foothold_tolerance", "free_region"):
+            value = float(getattr(self, name))
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive (m), got {value}")
         if not (np.isfinite(self.moment_scale) and self.moment_scale > 0):
             raise ValueError(f"moment_scale must be positive (m), got {self.moment_scale}")
         if self.residual_structure not in RESIDUAL_STRUCTURES:

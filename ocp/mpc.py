@@ -175,7 +175,8 @@ class SrbdMpc:
         return float(ground_height)
 
     def _fill(self, x0: np.ndarray, plan: GaitPlan, stance_foot: Any, velocity: Any, residuals: Any,
-              ground_height: float | Callable | None, reference_xy: Any = None) -> dict[str, Any]:
+              ground_height: float | Callable | None, reference_xy: Any = None,
+              footholds: Any = None) -> dict[str, Any]:
         prm = self.qp.params
         T, K, M = self.T, self.K, self.M
         s0 = plan.stances[0]
@@ -199,11 +200,31 @@ class SrbdMpc:
         grounds = np.empty(M)
         grounds[0] = r0[2]
         rnom = np.empty((M - 1, NR))
+        pinned = np.full((M - 1, 3), np.nan)
+        if footholds is not None:
+            given = np.asarray(footholds, dtype=float)
+            if given.ndim == 1:
+                given = given[None, :]
+            if given.ndim != 2 or given.shape[1] not in (2, 3) or not 1 <= given.shape[0] <= M - 1:
+                raise ValueError(f"footholds must have shape (n, 2) or (n, 3) with 1 <= n <= {M - 1}, "
+                                 f"got {given.shape}")
+            pinned[: given.shape[0], : given.shape[1]] = given
         for i in range(1, M):
             s = plan.stances[i]
             t_td = float(plan.mode_start[i])
             xy = ref_xy + v * t_td + self._offset[s][:2] + v * (0.5 * self.config.mode_duration)
-            grounds[i] = self._ground(ground_height, xy, float(r0[2]))
+            target = pinned[i - 1]
+            if np.all(np.isfinite(target[:2])):
+                xy = target[:2].copy()
+                prm["fbox_lo"][i - 1] = xy - self.config.foothold_tolerance
+                prm["fbox_hi"][i - 1] = xy + self.config.foothold_tolerance
+            else:
+                prm["fbox_lo"][i - 1] = xy - self.config.free_region
+                prm["fbox_hi"][i - 1] = xy + self.config.free_region
+            if np.isfinite(target[2]):
+                grounds[i] = target[2]
+            else:
+                grounds[i] = self._ground(ground_height, xy, float(r0[2]))
             rnom[i - 1, :2] = xy
             rnom[i - 1, 2] = grounds[i]
             lo = self._offset[s] + np.array(self.config.reach_lower)
@@ -236,6 +257,7 @@ class SrbdMpc:
         residuals: Any = None,
         ground_height: float | Callable[[float, float], float] | None = None,
         reference_xy: Any = None,
+        footholds: Any = None,
     ) -> MpcSolution:
         """Plan from ``x0`` (12) at ``phase`` (s since the ``stance`` foot touched down).
 
@@ -244,8 +266,11 @@ class SrbdMpc:
         nominal dynamics, shapes (12,15), (12,5), (12,) for every interval, or with a leading axis T (per
         interval) or n_modes (per mode); ``ground_height``: None (flat at the stance foot's height), a
         height (m) or ``f(x, y) -> z`` queried at each planned foothold's nominal position;
-        ``reference_xy``: desired CoM (x, y) now, moving with ``velocity`` (default: x0's; give a path's point
-        to correct drift, with ``q_diag`` weights on p_x, p_y).
+        ``reference_xy``: desired CoM (x, y) now, moving with ``velocity`` (default: x0's; give a path's
+        point to correct drift, with ``q_diag`` weights on p_x, p_y); ``footholds``: (n, 2) or (n, 3)
+        targets for the next n planned footholds (e.g. perception's; NaN rows free) pinned to
+        ± ``config.foothold_tolerance`` in x, y; their z (if given) is the ground there, else
+        ``ground_height`` at the target.
         Shape errors raise ValueError; numerical trouble never raises (see ``MpcSolution.status``).
         """
         start = time.perf_counter()
@@ -264,7 +289,7 @@ class SrbdMpc:
             finite = finite and all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in residuals)
         if not finite:
             return self._fallback(plan, x0, "invalid_input", start)
-        info = self._fill(x0, plan, stance_foot, velocity, residuals, ground_height, reference_xy)
+        info = self._fill(x0, plan, stance_foot, velocity, residuals, ground_height, reference_xy, footholds)
         if not (np.all(np.isfinite(self.qp.params["ground"])) and np.all(np.isfinite(self.qp.params["r0"]))):
             return self._fallback(plan, x0, "invalid_input", start)
         self.qp.refresh()

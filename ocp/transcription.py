@@ -7,8 +7,8 @@ entry that happens to be 0 stays a non-zero). Each MPC step fills the parameter 
 evaluates one CasADi Function through its zero-copy buffer into preallocated ``A.data``, ``b``, ``q``.
 
 QP (Clarabel's form): ``min ½ wᵀPw + qᵀw  s.t.  A w + s = b,  s ∈ K``, K = zero cone (dynamics, foothold
-heights), non-negative cone (force/moment bounds, reach box, pyramid if chosen), then one 3-D second-order
-cone ``(μ f_z, f_x, f_y)`` per interval (exact friction cone).
+heights), non-negative cone (force/moment bounds, reach box, foothold region, pyramid if chosen), then one
+3-D second-order cone ``(μ f_z, f_x, f_y)`` per interval (exact friction cone).
 
 Decision vector (in this order): for each interval t = 1..T the scaled input ``u_t / S`` (5) and the knot
 state ``x_t`` (12), then one foothold ``r_i`` (3) for each planned mode i = 1..M−1. ``S = (m g, m g, m g,
@@ -135,6 +135,7 @@ class CollocationQp:
         shapes = {
             "x0": (NX,), "r0": (NR,), "dyn": (T, n_dyn), "h": (T,), "xdes": (T, NX), "uref": (T, NU),
             "ground": (M - 1,), "reach_lo": (M - 1, NR), "reach_hi": (M - 1, NR), "rnom": (M - 1, NR),
+            "fbox_lo": (M - 1, 2), "fbox_hi": (M - 1, 2),
         }
         sym = {k: ca.SX.sym(k, *(shape[::-1] if len(shape) == 2 else shape)) for k, shape in shapes.items()}
         names = tuple(sym)
@@ -184,6 +185,9 @@ class CollocationQp:
                 offset = r_of(i) - x_of(k)[SLICE_P]
                 nonneg_rows.append(sym["reach_hi"][:, i - 1] - offset)
                 nonneg_rows.append(offset - sym["reach_lo"][:, i - 1])
+            # absolute foothold region (xy): pins a foothold chosen by perception; wide open by default
+            nonneg_rows.append(sym["fbox_hi"][:, i - 1] - r_of(i)[:2])
+            nonneg_rows.append(r_of(i)[:2] - sym["fbox_lo"][:, i - 1])
 
         expr_zero = ca.vertcat(*zero_rows)
         expr_nonneg = ca.vertcat(*nonneg_rows)

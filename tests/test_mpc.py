@@ -404,3 +404,27 @@ def test_benchmark_function_reports_numbers(params):
     assert r["statuses"] == {"solved": 6}
     assert r["force_err_max_N"] < 1.0
     assert r["median_ms"] > 0
+
+
+def test_pinned_foothold(model, params):
+    """A foothold given to solve (e.g. moved by perception) is where the plan puts the foot, with its height;
+    the QP pattern does not change; a target out of reach is reported infeasible."""
+    mpc = SrbdMpc(model, MpcConfig(n_modes=3))
+    x0, _, _ = model.nominal("left")
+    free = mpc.solve(x0, velocity=(0.3, 0.0))
+    data_free = mpc.qp_data()
+    target = free.footholds[1] + np.array([0.06, -0.03, 0.0])
+    target[2] = 0.04
+    pinned = mpc.solve(x0, velocity=(0.3, 0.0), footholds=[target])
+    assert pinned.ok
+    tol = mpc.config.foothold_tolerance
+    assert np.all(np.abs(pinned.footholds[1, :2] - target[:2]) <= tol + 1e-7)
+    assert pinned.footholds[1, 2] == pytest.approx(0.04, abs=1e-7)
+    assert np.abs(pinned.footholds[1, :2] - target[:2]).max() > 0  # inside the box, not forced to its centre
+    np.testing.assert_array_equal(mpc.qp_data().A.indices, data_free.A.indices)
+    both = mpc.solve(x0, velocity=(0.3, 0.0), footholds=[[np.nan, np.nan], target[:2] + [0.3, 0.0]])
+    assert both.ok and np.abs(both.footholds[2, :2] - target[:2] - [0.3, 0.0]).max() <= tol + 1e-7
+    far = mpc.solve(x0, footholds=[free.footholds[1] + np.array([1.5, 0.0, 0.0])])
+    assert far.status == "infeasible" and far.shifted
+    with pytest.raises(ValueError, match="footholds"):
+        mpc.solve(x0, footholds=np.zeros((3, 2)))
