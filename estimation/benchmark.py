@@ -168,6 +168,7 @@ def estimator_benchmark(windows=(140, 200, 1000), structures=("dense", "sparse")
     window (medians, speed-ups, agreement of the three estimates), ``targets`` (DESIGN §6) and the settings.
     """
     rng = np.random.default_rng(seed)
+    load_start = os.getloadavg()[0]
     rows, summary = [], {}
     for structure in structures:
         for window in windows:
@@ -232,7 +233,10 @@ def estimator_benchmark(windows=(140, 200, 1000), structures=("dense", "sparse")
         "settings": {"windows": [int(w) for w in windows], "structures": list(structures), "samples": samples,
                      "baseline_samples": baseline_samples, "ridge": ridge, "seed": seed},
         "platform": {"python": platform.python_version(), "numpy": np.__version__,
-                     "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"), "cpu_count": os.cpu_count()},
+                     "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
+                     "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
+                     "cpu_count": os.cpu_count(),
+                     "loadavg_1min_start_end": [load_start, os.getloadavg()[0]]},
     }
 
 
@@ -254,6 +258,7 @@ def format_table(result: dict) -> str:
                  f"dposv factor+solve {sc['dposv_factor_solve_us']:.1f} us (same answer to "
                  f"{sc['max_abs_diff']:.1e})")
     lines.append(f"targets: {json.dumps(result['targets'])}")
+    lines.append(f"platform: {json.dumps(result['platform'])}")
     return "\n".join(lines)
 
 
