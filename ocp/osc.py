@@ -199,6 +199,7 @@ class OscConfig:
     min_normal_force: float = 1.0
     cone: str = "pyramid"
     rank_tol: float = 1e-6
+    constraint_basis: str = "analytic"
     fallback: bool = True
     active_set_iterations: int = 40
     # impact-invariant projection (Yang & Posa 2021)
@@ -208,6 +209,8 @@ class OscConfig:
     def __post_init__(self):
         if self.stance_force not in _FORCE_MODES:
             raise ValueError(f"stance_force must be one of {_FORCE_MODES}, got {self.stance_force!r}")
+        if self.constraint_basis not in ("analytic", "svd"):
+            raise ValueError(f"constraint_basis must be 'analytic' or 'svd', got {self.constraint_basis!r}")
         if self.cone not in _CONES:
             raise ValueError(f"cone must be one of {_CONES}, got {self.cone!r}")
         for f in dataclasses.fields(self):
@@ -285,14 +288,16 @@ class WholeBodyQp:
     ``solve`` takes the mass matrix ``M`` (nv, nv, symmetric), bias ``h`` (nv), selection ``S`` (nv, na),
     contact Jacobian ``Jc`` (3k, nv) with drift ``dc`` (3k: desired ``J_c v̇``), loop Jacobian ``Jl`` (3l, nv)
     with drift ``dl``, cost rows ``tasks`` as ``(J (m, nv), a (m), w)`` meaning ``w‖J v̇ - a‖²``, optional
-    force rows ``(G (m, 3k), b (m), w)``, optional fixed torques ``(idx, values)``, torque limits (na).
+    force rows ``(G (m, 3k), b (m), w)``, optional fixed torques ``(idx, values)``, torque limits (na),
+    optional ``basis`` (r, 3k + 3l): independent combinations of the rows of ``[Jc; Jl]`` spanning its row
+    space (skips the per-tick SVD).
     """
 
     def __init__(self, config: OscConfig):
         self.config = config
 
     def solve(self, M, h, S, Jc, dc, Jl, dl, tasks, tau_limit, force_rows=(), fixed_tau=None,
-              force_scale=100.0) -> QpSolution:
+              force_scale=100.0, basis=None) -> QpSolution:
         cfg = self.config
         nv, na = S.shape
         nc, nl = Jc.shape[0], Jl.shape[0]
@@ -319,9 +324,13 @@ class WholeBodyQp:
         rows = [np.hstack([M, -Jc.T, -Jl.T, -S])]
         rhs = [-h]
         if Jall.shape[0]:
-            U, s, _ = np.linalg.svd(Jall, full_matrices=False)
-            r = int(np.sum(s > cfg.rank_tol * max(s[0], 1.0)))
-            Ur = U[:, :r]
+            if basis is None:  # orthonormal basis of the row space, rank from the singular values
+                U, s, _ = np.linalg.svd(Jall, full_matrices=False)
+                r = int(np.sum(s > cfg.rank_tol * max(s[0], 1.0)))
+                Ur = U[:, :r]
+            else:  # caller-supplied independent combinations of the rows (r, rows)
+                Ur = basis.T
+                r = Ur.shape[1]
             A_c = np.zeros((r, n))
             A_c[:, iv] = Ur.T @ Jall
             rows.append(A_c)
@@ -349,7 +358,10 @@ class WholeBodyQp:
             return self._unpack(z, iv, ic, il, it, "kkt-infeasible", False)
         if cfg.cone == "pyramid" and cfg.active_set_iterations > 0:
             G, hg = self._inequalities(n, nv, nc, nl, na, tau_limit, fixed_tau)
-            z_as = self._active_set(H, g, A, b, G, hg, z)
+            try:
+                z_as = self._active_set(H, g, A, b, G, hg, z)
+            except np.linalg.LinAlgError:  # numerically dependent active rows: let Clarabel decide
+                z_as = None
             if z_as is not None:
                 return self._unpack(z_as, iv, ic, il, it, "active-set", True)
         return self._clarabel(H, g, A, b, n, nv, nc, nl, na, tau_limit, fixed_tau, force_scale, z,
@@ -624,6 +636,8 @@ class LowLevelController:
         self.post_v = np.array([model.joints[model.getJointId(j)].idx_v for j in posture])
         self.post_q = np.array([model.joints[model.getJointId(j)].idx_q for j in posture])
         self.q_nominal: np.ndarray | None = None
+        self._loops_full_rank: bool | None = None
+        self._impact_B: np.ndarray | None = None
         # leg structure: velocity indices of each foot's leg and the loops that close on it
         self._foot_dofs, self._foot_loops, self._foot_act = {}, {}, {}
         for foot, points in spec.feet.items():
@@ -693,6 +707,52 @@ class LowLevelController:
         M = self.data.oMf[self._base_frame]
         return M.rotation.copy(), M.translation.copy()
 
+    def _constraint_basis(self, stance_feet, n_loops):
+        """Independent combinations of the stacked contact and loop rows without an SVD, or None.
+
+        A two-point (line) foot gives 6 rows of rank 5: keep the first point's 3 rows and the two components
+        of the point difference orthogonal to the toe-heel line (the component along it is identically the
+        centripetal term of a rigid body). Loop rows are kept whole when their Jacobian has full rank (checked
+        once with an SVD at the first call). Returns None (use the SVD) for any other case.
+        """
+        if self._loops_full_rank is None:
+            if n_loops:
+                Jl = np.vstack([pin.getFrameJacobian(self.model, self.data, fa, LWA)[:3]
+                                - pin.getFrameJacobian(self.model, self.data, fb, LWA)[:3]
+                                for fa, fb in self._loop_frames])
+                sv = np.linalg.svd(Jl, compute_uv=False)
+                self._loops_full_rank = bool(sv[-1] > 1e-3 * sv[0])
+            else:
+                self._loops_full_rank = True
+        if not self._loops_full_rank:
+            return None
+        sizes = []
+        for foot in stance_feet:
+            k = len(self.foot_points(foot))
+            if k > 2:
+                return None
+            sizes.append(k)
+        rows_in = 3 * sum(sizes) + 3 * n_loops
+        rows_out = sum(3 if k == 1 else 5 for k in sizes) + 3 * n_loops
+        T = np.zeros((rows_out, rows_in))
+        r = c = 0
+        for foot, k in zip(stance_feet, sizes):
+            T[r:r + 3, c:c + 3] = np.eye(3)
+            if k == 2:
+                pts = self.foot_points(foot)
+                u = self.data.oMf[pts[0]].translation - self.data.oMf[pts[1]].translation
+                u = u / np.linalg.norm(u)
+                a = np.array([0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+                b1 = pin.skew(u) @ a
+                b1 /= np.linalg.norm(b1)
+                b2 = pin.skew(u) @ b1  # b1, b2 orthonormal and orthogonal to u
+                T[r + 3, c:c + 3], T[r + 3, c + 3:c + 6] = b1, -b1
+                T[r + 4, c:c + 3], T[r + 4, c + 3:c + 6] = b2, -b2
+            r += 3 if k == 1 else 5
+            c += 3 * k
+        T[r:, c:] = np.eye(3 * n_loops)
+        return T
+
     # ------------------------------------------------------------------ stance wrench map
     def stance_torques(self, foot: str, force, moment=None, moment_axes=(1, 2)):
         """Static map of the foot wrench to the leg's actuated torques (``τ = -Jᵀf`` with loops respected).
@@ -758,6 +818,9 @@ class LowLevelController:
                 cpts.append(f)
         Jc = np.vstack(Jc_rows) if Jc_rows else np.zeros((0, model.nv))
         dc = np.concatenate(dc_rows) if dc_rows else np.zeros(0)
+        basis = None
+        if cfg.constraint_basis == "analytic":
+            basis = self._constraint_basis(stance_feet, len(self._loop_frames))
         # loops
         Jl_rows, dl_rows = [], []
         for fa, fb in self._loop_frames:
@@ -782,7 +845,8 @@ class LowLevelController:
                 fixed = self.stance_torques(foot, plan.force, plan.moment, plan.moment_axes)
 
         sol = self.qp.solve(self.M, self.h, self.S, Jc, dc, Jl, dl, tasks, self.tau_limit,
-                            force_rows=force_rows, fixed_tau=fixed, force_scale=self.mass * 9.81 / 2)
+                            force_rows=force_rows, fixed_tau=fixed, force_scale=self.mass * 9.81 / 2,
+                            basis=basis)
         st = self.stats
         st.ticks += 1
         if sol.path == "kkt":
@@ -817,18 +881,25 @@ class LowLevelController:
         ab = pin.getFrameClassicalAcceleration(model, data, self._base_frame, LWA)
         omega = Jb[3:] @ v
         e_rot = pin.log3(R @ Rd.T)  # world-frame rotation error
-        a_rot = -cfg.kp_orientation * e_rot - cfg.kd_orientation * omega - np.asarray(ab.angular)
-        tasks.append(self._maybe_project(Jb[3:], a_rot, omega, cfg.w_orientation, v, t, plan, swing_feet,
-                                         -cfg.kp_orientation * e_rot, cfg.kd_orientation))
+        self._impact_B = self._impact_directions(t, v, plan, swing_feet)
+        self._dterms = []
+        kd_o = cfg.kd_orientation
+        a_rot = -cfg.kp_orientation * e_rot - kd_o * self._proj(Jb[3:], omega, kd_o, len(tasks)) - ab.angular
+        tasks.append((Jb[3:], a_rot, cfg.w_orientation))
         # height (CoM or base) and CoM xy in double support
         vd = np.zeros(3) if plan.com_velocity is None else np.asarray(plan.com_velocity, float)
         if plan.base_height is not None:
             vb = Jb[2] @ v
-            a_z = -cfg.kp_com * (pbase[2] - plan.base_height) - cfg.kd_com * (vb - vd[2]) - ab.linear[2]
+            a_z = (-cfg.kp_com * (pbase[2] - plan.base_height)
+                   - cfg.kd_com * self._proj(Jb[2:3], np.array([vb - vd[2]]), cfg.kd_com, len(tasks))[0]
+                   - ab.linear[2])
             tasks.append((Jb[2:3], np.array([a_z]), cfg.w_com))
         else:
             zd = plan.com_height if plan.com_height is not None else self.com[2]
-            a_z = -cfg.kp_com * (self.com[2] - zd) - cfg.kd_com * (self.vcom[2] - vd[2]) - self.com_drift[2]
+            a_z = (-cfg.kp_com * (self.com[2] - zd)
+                   - cfg.kd_com * self._proj(self.Jcom[2:3], np.array([self.vcom[2] - vd[2]]), cfg.kd_com,
+                                            len(tasks))[0]
+                   - self.com_drift[2])
             tasks.append((self.Jcom[2:3], np.array([a_z]), cfg.w_com))
         if plan.stance == "double":
             xy = plan.com_xy
@@ -842,8 +913,11 @@ class LowLevelController:
             yaw = np.arctan2(R[1, 0], R[0, 0])
             d = np.array([np.cos(yaw), np.sin(yaw), 0.0])
             e = 0.0 if plan.com_xy is None else d[:2] @ (self.com[:2] - np.asarray(plan.com_xy, float))
-            a_s = -cfg.kp_com_xy * e - cfg.kd_com_xy * (d @ (self.vcom - vd)) - d @ self.com_drift
-            tasks.append(((d @ self.Jcom)[None], np.array([a_s]), cfg.w_com_sagittal))
+            Js = (d @ self.Jcom)[None]
+            a_s = (-cfg.kp_com_xy * e - cfg.kd_com_xy * self._proj(Js, np.array([d @ (self.vcom - vd)]),
+                                                             cfg.kd_com_xy, len(tasks))[0]
+                   - d @ self.com_drift)
+            tasks.append((Js, np.array([a_s]), cfg.w_com_sagittal))
         # swing foot: centre of its contact points along the swing trajectory, plus the foot kept level and
         # aligned with the pelvis heading (rows of the toe-minus-heel vector)
         for foot in swing_feet:
@@ -863,7 +937,9 @@ class LowLevelController:
             J = np.mean([k[1] for k in kin], axis=0)
             vel = np.mean([k[2] for k in kin], axis=0)
             drift = np.mean([k[3] for k in kin], axis=0)
-            a = ades - cfg.kp_swing * (center - pd) - cfg.kd_swing * (vel - vdes) - drift
+            kd_s = cfg.kd_swing
+            a = (ades - cfg.kp_swing * (center - pd) - kd_s * self._proj(J, vel - vdes, kd_s, len(tasks))
+                 - drift)
             tasks.append((J, a, cfg.w_swing))
             if len(kin) >= 2:
                 # toe - heel (first minus last point): zero z (level) and zero lateral (heading) component
@@ -874,7 +950,8 @@ class LowLevelController:
                 dJ = kin[0][1] - kin[-1][1]
                 dvel = kin[0][2] - kin[-1][2]
                 ddrift = kin[0][3] - kin[-1][3]
-                a_l = -cfg.kp_swing * (rows @ dvec) - cfg.kd_swing * (rows @ dvel) - rows @ ddrift
+                a_l = (-cfg.kp_swing * (rows @ dvec) - rows @ ddrift
+                       - kd_s * self._proj(rows @ dJ, rows @ dvel, kd_s, len(tasks)))
                 tasks.append((rows @ dJ, a_l, cfg.w_swing))
         if not swing_feet or plan.swing_target is None:
             if plan.stance == "double":
@@ -886,22 +963,44 @@ class LowLevelController:
             Jp[np.arange(len(self.post_v)), self.post_v] = 1.0
             a = -cfg.kp_posture * dq - cfg.kd_posture * v[self.post_v]
             tasks.append((Jp, a, cfg.w_posture))
-        return tasks
+        return self._project(tasks)
 
-    def _maybe_project(self, J, a, vel, w, v, t, plan, swing_feet, kp_term, kd):
-        """Impact-invariant projection: ignore the task-velocity error a swing-foot impulse can cause."""
+    def _impact_directions(self, t, v, plan, swing_feet):
+        """``M⁻¹ J_impᵀ`` (nv, 3k) of the swing foot's contact points inside the impact window, else None."""
         cfg = self.config
         if not (cfg.impact_invariant and swing_feet and plan.touchdown_time is not None
                 and abs(t - plan.touchdown_time) < cfg.impact_window):
-            return (J, a, w)
+            return None
         Jimp = np.vstack([self.point_kinematics(f, v)[1] for foot in swing_feet
                           for f in self.foot_points(foot)])
-        Minv_JT = scipy.linalg.solve(self.M, Jimp.T, assume_a="pos")
-        B = J @ Minv_JT  # task velocity change per unit impulse
-        P = B @ np.linalg.pinv(B)
-        vel_proj = vel - P @ vel
-        a_new = a + kd * vel - kd * vel_proj
-        return (J, a_new, w)
+        return scipy.linalg.solve(self.M, Jimp.T, assume_a="pos")
+
+    def _proj(self, J, vel_err, kd=None, task=None):
+        """Record a task's D-term (Jacobian, velocity error, gain, task index) for the impact-invariant
+        projection; returns the error unchanged (the projection is applied jointly in :meth:`_project`)."""
+        if self._impact_B is not None and kd is not None:
+            self._dterms.append((task, J, np.atleast_1d(vel_err).astype(float), kd))
+        return vel_err
+
+    def _project(self, tasks):
+        """Impact-invariant projection (Yang & Posa 2021): stack the task-velocity errors, remove the part an
+        impulse at the swing foot could change (``span(J M⁻¹ J_impᵀ)`` of the stacked task Jacobian), and
+        replace each task's D-term error by the projected one, so impact velocity jumps are not fought."""
+        if self._impact_B is None or not self._dterms:
+            return tasks
+        Jst = np.vstack([d[1] for d in self._dterms])
+        err = np.concatenate([d[2] for d in self._dterms])
+        Bt = Jst @ self._impact_B
+        proj = err - Bt @ np.linalg.lstsq(Bt, err, rcond=1e-8)[0]
+        self.last_projection = (err, proj)
+        out = list(tasks)
+        r = 0
+        for task, _J, e, kd in self._dterms:
+            k = len(e)
+            Jt, a, w = out[task]
+            out[task] = (Jt, a + kd * (e - proj[r:r + k]), w)
+            r += k
+        return out
 
 
 def make_plan(**kwargs) -> LowLevelPlan:

@@ -157,6 +157,19 @@ def test_inequality_path_matches_osqp_and_respects_cone(iterations, path):
     assert np.allclose(z[c["nv"]:c["nv"] + c["nc"]], z_ref[c["nv"]:c["nv"] + c["nc"]], atol=1e-2)
 
 
+@pytest.mark.parametrize("stance", ["double", "right"])
+def test_analytic_constraint_basis_equals_svd(stance):
+    spec, q, v = _toy(3)
+    plan = make_plan(stance=stance, com_height=0.5, swing_target=[0.0, 0.1, 0.1], touchdown_time=0.3)
+    sols = []
+    for basis in ("svd", "analytic"):
+        ctrl = LowLevelController(spec, OscConfig(constraint_basis=basis, fallback=False))
+        ctrl.update(0.0, q, v, plan)
+        sols.append(ctrl.last)
+    assert np.allclose(sols[0].vdot, sols[1].vdot, atol=1e-8)
+    assert np.allclose(sols[0].tau, sols[1].tau, atol=1e-7)
+
+
 def test_stance_torques_equal_jacobian_transpose_without_loops():
     spec, q, v = _toy(2)
     ctrl = LowLevelController(spec)
@@ -197,3 +210,24 @@ def test_config_validation():
         OscConfig(cone="box")
     with pytest.raises(ValueError, match="kp_com"):
         OscConfig(kp_com=-1.0)
+
+
+def test_impact_invariant_projection_removes_impact_directions():
+    spec, q, v = _toy(4)
+    ctrl = LowLevelController(spec, OscConfig(impact_invariant=True, impact_window=0.05, fallback=False))
+    plan = make_plan(stance="left", com_height=0.5, swing_target=[0.0, 0.1, 0.0], touchdown_time=0.3)
+    ctrl.update(0.29, q, v, plan)  # inside the window
+    err, proj = ctrl.last_projection
+    Jst = np.vstack([d[1] for d in ctrl._dterms])
+    Bt = Jst @ ctrl._impact_B
+    assert len(err) > Bt.shape[1]  # stacked tasks: more rows than impulse directions
+    # the projected error has no component an impulse can produce, and projecting again changes nothing
+    assert np.allclose(Bt.T @ proj, 0.0, atol=1e-8)
+    assert np.allclose(proj - Bt @ np.linalg.lstsq(Bt, proj, rcond=1e-8)[0], proj, atol=1e-8)
+    # a pure impact-induced error is removed entirely
+    impulse = np.random.default_rng(0).normal(size=Bt.shape[1])
+    e2 = Bt @ impulse
+    assert np.allclose(e2 - Bt @ np.linalg.lstsq(Bt, e2, rcond=1e-8)[0], 0.0, atol=1e-9)
+    # outside the window nothing is projected
+    ctrl.update(0.2, q, v, plan)
+    assert ctrl._impact_B is None
