@@ -22,6 +22,7 @@ import platform
 import time
 
 import numpy as np
+import scipy
 from scipy.linalg import cho_factor, cho_solve, lapack
 
 from estimation.residual import NR, NU, NX, NZ, ResidualEstimator, _chk, _posv, sparsity_pattern
@@ -81,6 +82,17 @@ class _BatchRefit:
                     c = cho_factor(G[np.ix_(f, f)], check_finite=False)
                     W[np.ix_(rows, f)] = cho_solve(c, H[np.ix_(f, rows)], check_finite=False).T
         return W[:, :15], W[:, 15:20], W[:, 20]
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def _cholesky_rank1(L: np.ndarray, x: np.ndarray, sign: float) -> None:
@@ -232,7 +244,8 @@ def estimator_benchmark(windows=(140, 200, 1000), structures=("dense", "sparse")
         "rows": rows, "summary": summary, "targets": targets, "solver_choice": solver_choice(seed=seed),
         "settings": {"windows": [int(w) for w in windows], "structures": list(structures), "samples": samples,
                      "baseline_samples": baseline_samples, "ridge": ridge, "seed": seed},
-        "platform": {"python": platform.python_version(), "numpy": np.__version__,
+        "platform": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+                     "cpu": _cpu_model(), "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                      "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
                      "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
                      "cpu_count": os.cpu_count(),
