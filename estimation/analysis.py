@@ -107,3 +107,51 @@ def residual_smoothness(A_hats, B_hats, b_hats, x, r, times, impact_times, windo
     for key in ("A", "B", "b"):
         summary[f"norm_{key}"] = _stats(norms[key])
     return {"norms": norms, "jumps": jumps, "near_impact": near, "summary": summary}
+
+
+def _per_tick(name: str, value, tail: tuple[int, ...], T: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == tail:
+        return np.broadcast_to(arr, (T,) + tail)
+    return _stack(name, arr, tail, T)
+
+
+def replay(x, r, u, xdot, A, B, b, impacts=(), every: int = 1, **estimator_kwargs) -> dict:
+    """Run a :class:`~estimation.ResidualEstimator` over a log and record what a controller would see.
+
+    x (T x 12), r (T x 3), u (T x 5), xdot (T x 12); A, B, b per tick (T x 12 x 15, ...) or one model for all
+    ticks. ``impacts``: sample indices before whose ``add`` ``mark_impact()`` is called (touchdown detected).
+    ``estimator_kwargs`` go to ``ResidualEstimator`` (structure, window, ridge, impact_handling, ...).
+
+    Returns arrays over ticks: ``A_hat`` (T x 12 x 15), ``B_hat``, ``b_hat`` (estimate after sample t),
+    ``error_nominal`` = ||xdot - (A[x;r] + Bu + b)||, ``error_prior`` (the residual model estimated from the
+    samples before t, i.e. a genuine prediction; NaN at t = 0) and ``error_posterior`` (including sample t).
+    Estimates are refreshed every ``every`` ticks (as an MPC running slower than the log would); in between
+    the last one is held.
+    """
+    from estimation.residual import ResidualEstimator
+
+    X = _stack("x", x, (12,))
+    T = X.shape[0]
+    R, U, Xd = _stack("r", r, (3,), T), _stack("u", u, (5,), T), _stack("xdot", xdot, (12,), T)
+    As, Bs, bs = (_per_tick("A", A, (12, 15), T), _per_tick("B", B, (12, 5), T), _per_tick("b", b, (12,), T))
+    if not (isinstance(every, int) and every >= 1):
+        raise ValueError(f"every must be a positive integer, got {every!r}")
+    impact_set = {int(i) for i in np.asarray(impacts, dtype=int).reshape(-1)}
+    est = ResidualEstimator(**estimator_kwargs)
+    A_hat, B_hat, b_hat = np.zeros((T, 12, 15)), np.zeros((T, 12, 5)), np.zeros((T, 12))
+    err_nom, err_prior, err_post = np.empty(T), np.full(T, np.nan), np.empty(T)
+    W = np.zeros((12, 21))
+    for t in range(T):
+        z = np.concatenate([X[t], R[t], U[t], [1.0]])
+        label = Xd[t] - (As[t] @ z[:15] + Bs[t] @ z[15:20] + bs[t])
+        err_nom[t] = np.linalg.norm(label)
+        if t > 0:
+            err_prior[t] = np.linalg.norm(label - W @ z)
+        est.add(X[t], R[t], U[t], Xd[t], As[t], Bs[t], bs[t], impact=t in impact_set)
+        if t % every == 0:
+            W = est.coefficients()
+        A_hat[t], B_hat[t], b_hat[t] = W[:, :15], W[:, 15:20], W[:, 20]
+        err_post[t] = np.linalg.norm(label - W @ z)
+    return {"A_hat": A_hat, "B_hat": B_hat, "b_hat": b_hat, "error_nominal": err_nom,
+            "error_prior": err_prior, "error_posterior": err_post, "config": est.config}

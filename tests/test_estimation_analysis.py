@@ -138,3 +138,33 @@ def test_benchmark_function_runs_and_estimates_agree():
     for s in result["summary"].values():
         assert s["max_rel_diff"] < 1e-9
     json.dumps(result)
+
+
+def test_replay_matches_manual_loop_and_recovers_truth():
+    from estimation.analysis import replay
+
+    rng = np.random.default_rng(6)
+    T = 120
+    A, B, b = rng.standard_normal((12, 15)), rng.standard_normal((12, 5)), rng.standard_normal(12)
+    W_true = 0.3 * rng.standard_normal((12, 21))
+    x, r, u = rng.standard_normal((T, 12)), rng.standard_normal((T, 3)), rng.standard_normal((T, 5))
+    Z = np.hstack([x, r, u, np.ones((T, 1))])
+    xdot = Z @ (np.hstack([A, B, b[:, None]]) + W_true).T
+    out = replay(x, r, u, xdot, A, B, b, impacts=[50], structure="dense", window=40, ridge=1e-12,
+                 impact_handling="downweight", impact_weight=0.5)
+    np.testing.assert_allclose(out["error_nominal"], np.linalg.norm(Z @ W_true.T, axis=1), rtol=1e-10)
+    # noise-free, constant truth: once 21+ samples are in, both prior and posterior errors vanish
+    assert np.nanmax(out["error_prior"][30:]) < 1e-7 and out["error_posterior"][30:].max() < 1e-7
+    assert np.isnan(out["error_prior"][0])
+    np.testing.assert_allclose(out["B_hat"][-1], W_true[:, 15:20], atol=1e-8)
+    # same as driving the estimator by hand
+    est = ResidualEstimator("dense", window=40, ridge=1e-12, impact_handling="downweight", impact_weight=0.5)
+    for t in range(T):
+        est.add(x[t], r[t], u[t], xdot[t], A, B, b, impact=t == 50)
+        if t == 77:
+            np.testing.assert_array_equal(est.estimate()[1], out["B_hat"][t])
+    held = replay(x, r, u, xdot, A, B, b, every=10, window=40)
+    np.testing.assert_array_equal(held["B_hat"][11], held["B_hat"][19])
+    assert not np.array_equal(held["B_hat"][19], held["B_hat"][20])
+    with pytest.raises(ValueError):
+        replay(x, r[:-1], u, xdot, A, B, b)
