@@ -364,19 +364,22 @@ def test_config_round_trip_and_solver_checks(model):
     assert dataclasses.is_dataclass(config)
 
 
-def test_closed_loop_walks_on_the_nonlinear_srbd(params, model):
-    """3 s at 0.5 m/s on the full nonlinear SRBD (Euler-rate map, rotated inertia), RK4 at 500 Hz, MPC at
-    50 Hz, the swing foot landing exactly at the planned target at the planned time."""
-    plant = SrbdModel(params, variant="full")
+def walk_srbd(model, plant_params, duration=3.0, velocity=(0.5, 0.0), residuals=None):
+    """Closed loop on the full nonlinear SRBD (Euler-rate map, rotated inertia) with ``plant_params``, RK4 at
+    500 Hz, MPC at 50 Hz, the swing foot landing exactly at the planned target at the planned time.
+    Returns the state history (n, 12)."""
+    plant = SrbdModel(plant_params, variant="full")
     mpc = SrbdMpc(model, MpcConfig())
-    dt, every, duration = 0.002, 10, 3.0
+    dt, every = 0.002, 10
     x, _, _ = model.nominal("left")
-    stance, phase, foot = "left", 0.0, params.feet[0].copy()
-    sol, t_sol = None, 0.0
+    stance, phase, foot = "left", 0.0, model.params.feet[0].copy()
+    sol, t_sol, history = None, 0.0, []
     for k in range(int(duration / dt)):
         t = k * dt
         if k % every == 0 or sol is None:
-            sol, t_sol = mpc.solve(x, phase=phase, stance=stance, stance_foot=foot, velocity=(0.5, 0.0)), t
+            sol = mpc.solve(x, phase=phase, stance=stance, stance_foot=foot, velocity=velocity,
+                            residuals=residuals)
+            t_sol = t
             assert sol.ok, sol.status
         u = sol.input_at(t - t_sol)
         k1 = plant(x, foot, u)
@@ -384,13 +387,33 @@ def test_closed_loop_walks_on_the_nonlinear_srbd(params, model):
         k3 = plant(x + dt / 2 * k2, foot, u)
         k4 = plant(x + dt * k3, foot, u)
         x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        history.append(x)
         phase += dt
         if phase >= mpc.config.mode_duration - 1e-9:
             foot, phase, sol = sol.swing_target.copy(), 0.0, None
             stance = "right" if stance == "left" else "left"
-        assert np.abs(x[3:5]).max() < 0.1 and abs(x[2] - params.com[2]) < 0.1
-    assert x[0] / duration == pytest.approx(0.5 * (duration - 0.5) / duration, abs=0.1)
-    assert abs(x[6] - 0.5) < 0.15
+    return np.array(history)
+
+
+def test_closed_loop_walks_on_the_nonlinear_srbd(params, model):
+    duration = 3.0
+    xs = walk_srbd(model, params, duration)
+    assert np.abs(xs[:, 3:5]).max() < 0.1 and np.abs(xs[:, 2] - params.com[2]).max() < 0.1
+    assert xs[-1, 0] / duration == pytest.approx(0.5 * (duration - 0.5) / duration, abs=0.1)
+    assert abs(xs[-1, 6] - 0.5) < 0.15
+
+
+def test_exact_residual_removes_mass_mismatch(params, model):
+    """The plant is 10% heavier: the nominal MPC sags; the exact residual B̂ = (1/m_true − 1/m) in the ṗ rows
+    (what a perfect estimator would find) brings the CoM height back."""
+    heavy = params.replace(mass=params.mass * 1.1)
+    b_hat = np.zeros((12, 5))
+    b_hat[6:9, 0:3] = np.eye(3) * (1 / heavy.mass - 1 / params.mass)
+    sag = params.com[2] - walk_srbd(model, heavy, 2.5)[-250:, 2].mean()
+    corrected = walk_srbd(model, heavy, 2.5, residuals=(np.zeros((12, 15)), b_hat, np.zeros(12)))
+    fixed = params.com[2] - corrected[-250:, 2].mean()
+    assert sag > 0.01
+    assert abs(fixed) < 0.3 * sag
 
 
 def test_benchmark_function_reports_numbers(params):
