@@ -171,15 +171,21 @@ class SrbdModel:
         """``(A, B, b)``: 12×15, 12×5, 12 (read-only arrays) of eq 5 for ``stance`` ("left"/"right")."""
         stance_index(stance)
         if stance not in self._cache:
-            x0, r0, u0 = self.nominal(stance)
-            jac_a, jac_b = self._jacobian(x0, r0, u0)
-            a = np.array(jac_a, dtype=float)
-            b_mat = np.array(jac_b, dtype=float)
-            b = self(x0, r0, u0) - a @ np.concatenate([x0, r0]) - b_mat @ u0
+            a, b_mat, b = self.linearize_at(*self.nominal(stance))
             for arr in (a, b_mat, b):
                 arr.setflags(write=False)
             self._cache[stance] = (a, b_mat, b)
         return self._cache[stance]
+
+    def linearize_at(self, x, r, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, B, b)`` of the first-order expansion about any point ``(x, r, u)`` (e.g. a reference gait,
+        the report's suggested extension): ``ẋ ≈ A [x; r] + B u + b``, exact at that point. Not cached."""
+        x0, r0, u0 = (np.asarray(v, dtype=float).reshape(n) for v, n in ((x, 12), (r, 3), (u, 5)))
+        jac_a, jac_b = self._jacobian(x0, r0, u0)
+        a = np.array(jac_a, dtype=float)
+        b_mat = np.array(jac_b, dtype=float)
+        b = self(x0, r0, u0) - a @ np.concatenate([x0, r0]) - b_mat @ u0
+        return a, b_mat, b
 
     def affine(self, stance: str, x, r, u) -> np.ndarray:
         """ẋ (12,) of the affine model of ``stance``."""

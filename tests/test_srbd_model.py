@@ -266,3 +266,17 @@ def test_from_cassie(cassie):
     np.testing.assert_allclose(model_srbd.dynamics(x0, r0, u0).full().ravel()[SLICE_OMEGA], 0.0, atol=1e-9)
     lower = SrbdParams.from_cassie(cassie, height=0.85, foot_spread=0.27)
     assert lower.com[2] < params.com[2] - 0.05
+
+
+def test_linearize_at_any_point(params):
+    model = SrbdModel(params, variant="full")
+    rng = np.random.default_rng(8)
+    x = np.concatenate([[0.1, 0.0, 0.8], rng.normal(0, 0.2, 3), rng.normal(size=6)])
+    r, u = np.array([0.1, 0.12, 0.0]), np.array([10.0, -20.0, 330.0, 2.0, -1.0])
+    a, b_mat, b = model.linearize_at(x, r, u)
+    w0 = np.concatenate([x, r, u])
+    jac = central_differences(lambda w: model(w[:12], w[12:15], w[15:]), w0)
+    np.testing.assert_allclose(np.hstack([a, b_mat]), jac, atol=1e-5, rtol=1e-6)
+    np.testing.assert_allclose(a @ np.concatenate([x, r]) + b_mat @ u + b, model(x, r, u), atol=1e-10)
+    for mat_a, mat_b in zip(model.linearize("left"), model.linearize_at(*model.nominal("left"))):
+        np.testing.assert_array_equal(mat_a, mat_b)
