@@ -187,7 +187,7 @@ class OscConfig:
     kp_loop: float = 100.0
     kd_loop: float = 20.0
     # stance force handling
-    stance_force: str = "jacobian"
+    stance_force: str = "track"
     w_force: float = 1e-3
     # regularization (per unit of variable squared)
     reg_vdot: float = 1e-5
@@ -793,12 +793,17 @@ class LowLevelController:
         return G
 
     # ------------------------------------------------------------------ main update
-    def update(self, t: float, q: np.ndarray, v: np.ndarray, plan: LowLevelPlan) -> np.ndarray:
-        """One controller tick: returns joint torques (na,) in ``spec.actuated_joints`` order."""
+    def update(self, t: float, q: np.ndarray, v: np.ndarray, plan: LowLevelPlan,
+               terms_ready: bool = False) -> np.ndarray:
+        """One controller tick: returns joint torques (na,) in ``spec.actuated_joints`` order.
+
+        ``terms_ready=True`` skips :meth:`compute_terms` when the caller already called it at this (q, v).
+        """
         t_start = time.perf_counter()
         cfg = self.config
         model = self.model
-        self.compute_terms(q, v)
+        if not terms_ready:
+            self.compute_terms(q, v)
         if self.q_nominal is None:
             self.q_nominal = np.asarray(q, float).copy()
 

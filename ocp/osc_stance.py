@@ -173,8 +173,8 @@ class SteppingController:
 
     Swing foothold (world xy) at each tick: ``p_com + gain·(v_com - v_cmd)·sqrt(z/g) + v_cmd·T/2 ± width/2``
     (lateral offset in the pelvis heading frame, towards the swing side), clipped to ``max_step`` from the
-    CoM; z from the stance foot. Stance force plan: ``f = m (g + kp (z* - z) - kd ż)`` vertical, plus the
-    horizontal force that keeps the CoM acceleration zero... (``f_xy = 0``); moment zero.
+    CoM; z from the stance foot. Stance force plan (the LIP force): along the stance foot -> CoM line with
+    vertical part ``m (g + kp (z* - z) - kd ż)``, moment zero.
     """
 
     def __init__(self, controller: LowLevelController, schedule: StepSchedule,
@@ -231,8 +231,12 @@ class SteppingController:
             xy = xy + lateral
             z = ctrl.foot_position(mode)[2]
             target = np.array([xy[0], xy[1], z])
+            # LIP force: along stance foot -> CoM (no moment about the CoM), vertical part m (g + PD(height))
             fz = ctrl.mass * (GRAVITY + cfg.kp_height * (cfg.com_height - com[2]) - cfg.kd_height * vcom[2])
-            plan = make_plan(stance=mode, force=[0.0, 0.0, max(fz, 0.0)], moment=np.zeros(3),
+            r = ctrl.foot_position(mode)
+            lever = com - r
+            force = max(fz, 0.0) * lever / max(lever[2], 0.3)
+            plan = make_plan(stance=mode, force=force, moment=np.zeros(3),
                              swing_target=target, liftoff_time=self.fsm.swing_start,
                              touchdown_time=self.fsm.planned_touchdown, swing_height=cfg.swing_height,
                              com_height=cfg.com_height, pelvis_rpy=[0, 0, yaw], com_xy=self.home,
@@ -240,4 +244,4 @@ class SteppingController:
             self._target = target
             self.last_target = target
         self.last_plan = plan
-        return ctrl.update(t, q, v, plan)
+        return ctrl.update(t, q, v, plan, terms_ready=True)

@@ -1,10 +1,11 @@
 """Standing in double support with the OSC (ocp.osc) on the PyBullet Cassie, with a lateral push.
 
 The standing controller tracks pelvis orientation (level), pelvis height (``height``) and the CoM over the
-middle of the feet; every tick one OSC QP (KKT fast path, Clarabel fallback) at the sim rate (2 kHz, no
-zero-order hold). At ``push_time`` a ``push_force`` N lateral force is applied to the pelvis for
-``push_duration`` s. Metrics: fell, pelvis-height error, QP path counts, torque-limit use, controller time
-per tick (median/p99) and the closed-loop real-time factor (sim + controller, one core).
+middle of the feet; one OSC QP (KKT fast path, exact active set, Clarabel fallback) every
+``control_decimation`` sim ticks (default 1: 2 kHz; 2: 1 kHz with a zero-order hold). At ``push_time`` a
+``push_force`` N lateral force is applied to the pelvis for ``push_duration`` s. Metrics: fell,
+pelvis-height error, QP path counts, torque-limit use, controller time per tick (median/p99) and the
+closed-loop real-time factor (sim + controller, one core).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ class Config:
     push_duration: float = 0.1
     push_direction: tuple[float, float, float] = (0.0, 1.0, 0.0)
     dt: float = 0.0005
+    control_decimation: int = 1
     cone: str = "pyramid"
 
     @classmethod
@@ -37,6 +39,8 @@ class Config:
     def __post_init__(self):
         if not self.duration > 0 or not self.dt > 0:
             raise ValueError("duration and dt must be > 0")
+        if self.control_decimation < 1:
+            raise ValueError("control_decimation must be >= 1 (1: OSC every sim tick)")
         if np.linalg.norm(self.push_direction) == 0:
             raise ValueError("push_direction must be non-zero")
 
@@ -62,13 +66,14 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     sim_time = 0.0
     t_start = time.perf_counter()
     pushed = False
-    for _ in tqdm(range(n), disable=not progress, desc="stand", mininterval=1.0):
+    for tick in tqdm(range(n), disable=not progress, desc="stand", mininterval=1.0):
         q, v = sim.state()
         if not pushed and sim.time >= config.push_time - 1e-12:
             sim.apply_push(push, config.push_duration)
             pushed = True
         t0 = time.perf_counter()
-        tau = stand.update(sim.time, q, v)
+        if tick % config.control_decimation == 0:  # zero-order hold between OSC updates
+            tau = stand.update(sim.time, q, v)
         t1 = time.perf_counter()
         sim.step(tau)
         sim_time += time.perf_counter() - t1
@@ -113,8 +118,10 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "fell": bool(sim.fallen),
         "fall_reason": sim.fall_reason,
         "duration_s": float(sim.time),
-        "control_rate_hz": 1.0 / config.dt,
-        "zero_order_hold": False,
+        "control_rate_hz": 1.0 / (config.dt * config.control_decimation),
+        "zero_order_hold": config.control_decimation > 1,
+        "controller_time_median_ms": float(np.median(arr["tick"][::config.control_decimation]) * 1e3),
+        "controller_time_p99_ms": float(np.percentile(arr["tick"][::config.control_decimation], 99) * 1e3),
         "height_error_max_m": float(err.max()),
         "height_error_max_after_push_m": float(err[after_push].max()) if after_push.any() else None,
         "height_within_2cm": bool(err.max() < 0.02),

@@ -4,10 +4,11 @@ A periodic schedule (``single_support`` s on one foot, ``double_support`` s on b
 (touchdown from the measured normal force, early/late handling); the swing foot goes to a capture-point
 foothold (``p_com + (v_com - v_des) sqrt(z/g)`` plus half the step width sideways, ``v_des`` pulling the CoM
 back home), with a swing apex of ``swing_height``. In single stance the OSC tracks pelvis orientation, CoM
-height, the CoM along the heading (the foot's pitch moment makes it controllable) and the swing foot; the
-planned stance force (vertical, ``m (g + PD(height))``) enters through ``stance_force`` ("jacobian": the
-report's ``τ = -Jᵀf`` on the stance leg; "track": force objective in the QP; "none": ignored). The OSC runs
-at the sim rate (2 kHz, no zero-order hold).
+height, the CoM along the heading (the foot's pitch moment makes it controllable) and the swing foot. The
+planned stance force (LIP: along foot -> CoM, vertical part ``m (g + PD(height))``) enters through
+``stance_force``: "jacobian" (the report's ``τ = -Jᵀf`` on the stance leg), "track" (force objective in
+the QP) or "none" (ignored). The OSC runs every ``control_decimation`` sim ticks (default 1: 2 kHz; 2:
+1 kHz with a zero-order hold).
 """
 
 from __future__ import annotations
@@ -30,11 +31,12 @@ class Config:
     start_time: float = 0.5
     swing_height: float = 0.08
     step_width: float = 0.27
-    stance_force: str = "none"
+    stance_force: str = "track"
     w_force: float = 1e-3
     use_contact: bool = True
     impact_invariant: bool = False
     dt: float = 0.0005
+    control_decimation: int = 1
 
     @classmethod
     def quick(cls) -> Config:
@@ -43,6 +45,8 @@ class Config:
     def __post_init__(self):
         if not self.duration > 0 or not self.dt > 0:
             raise ValueError("duration and dt must be > 0")
+        if self.control_decimation < 1:
+            raise ValueError("control_decimation must be >= 1 (1: OSC every sim tick)")
 
 
 def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
@@ -73,11 +77,12 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     touchdowns = []
     prev_mode = "double"
     t_start = time.perf_counter()
-    for _ in tqdm(range(n), disable=not progress, desc="step_in_place", mininterval=1.0):
+    for tick in tqdm(range(n), disable=not progress, desc="step_in_place", mininterval=1.0):
         q, v = sim.state()
         c = sim.contact_forces()
         t0 = time.perf_counter()
-        tau = stepper.update(sim.time, q, v, {f: float(c[f].force[2]) for f in c})
+        if tick % config.control_decimation == 0:  # zero-order hold between OSC updates
+            tau = stepper.update(sim.time, q, v, {f: float(c[f].force[2]) for f in c})
         t1 = time.perf_counter()
         mode = stepper.fsm.mode
         if prev_mode != "double" and mode == "double" and stepper.last_target is not None:
@@ -131,8 +136,10 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "duration_s": float(sim.time),
         "steps": int(stepper.fsm.steps),
         "touchdowns": {k: kinds.count(k) for k in ("touchdown", "early", "late", "forced", "scheduled")},
-        "control_rate_hz": 1.0 / config.dt,
-        "zero_order_hold": False,
+        "control_rate_hz": 1.0 / (config.dt * config.control_decimation),
+        "zero_order_hold": config.control_decimation > 1,
+        "controller_time_median_ms": float(np.median(arr["tick"][::config.control_decimation]) * 1e3),
+        "controller_time_p99_ms": float(np.percentile(arr["tick"][::config.control_decimation], 99) * 1e3),
         "foothold_error_median_m": float(np.median(fh_err)) if fh_err else None,
         "foothold_error_max_m": float(np.max(fh_err)) if fh_err else None,
         "com_drift_max_m": float(np.max(np.hypot(arr["com_x"] - arr["com_x"][0],
