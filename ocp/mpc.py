@@ -288,10 +288,10 @@ class SrbdMpc:
         if residuals is not None:
             finite = finite and all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in residuals)
         if not finite:
-            return self._fallback(plan, x0, "invalid_input", start)
+            return self._fallback(plan, x0, "invalid_input", start, stance_foot=stance_foot)
         info = self._fill(x0, plan, stance_foot, velocity, residuals, ground_height, reference_xy, footholds)
         if not (np.all(np.isfinite(self.qp.params["ground"])) and np.all(np.isfinite(self.qp.params["r0"]))):
-            return self._fallback(plan, x0, "invalid_input", start)
+            return self._fallback(plan, x0, "invalid_input", start, stance_foot=stance_foot)
         self.qp.refresh()
         refreshed = time.perf_counter()
         if self.rebuild_solver:
@@ -301,10 +301,10 @@ class SrbdMpc:
         try:
             result = self.adapter.solve()
         except Exception as exc:  # solver panics are reported, not raised
-            return self._fallback(plan, x0, "failed", start, {"error": repr(exc)})
+            return self._fallback(plan, x0, "failed", start, {"error": repr(exc)}, stance_foot=info["r0"])
         if not result.ok or not np.all(np.isfinite(result.w)):
             return self._fallback(plan, x0, result.status if not result.ok else "failed", start,
-                                  {"raw_status": result.raw_status}, result)
+                                  {"raw_status": result.raw_status}, result, stance_foot=info["r0"])
         x, u, r = self.qp.unpack(result.w)
         footholds = np.vstack([info["r0"], r])
         sol = MpcSolution(
@@ -323,7 +323,8 @@ class SrbdMpc:
 
     # ------------------------------------------------------------------------------------------------
     def _fallback(self, plan: GaitPlan, x0: np.ndarray, status: str, start: float,
-                  extra: dict | None = None, result: SolverResult | None = None) -> MpcSolution:
+                  extra: dict | None = None, result: SolverResult | None = None,
+                  stance_foot: Any = None) -> MpcSolution:
         """The previous plan shifted to the new knot grid (or a hold-still plan if there is none)."""
         info = dict(extra or {})
         last, last_plan = self._last, self._last_plan
@@ -344,6 +345,9 @@ class SrbdMpc:
             u = np.array([self._uref[plan.stances[i]] * self.qp.input_scale for i in plan.interval_mode])
             footholds = np.array([x0_safe[SLICE_P] + self._offset[s] for s in plan.stances])
             footholds[:, 2] = self.model.params.feet[:, 2].mean()
+            given = None if stance_foot is None else np.asarray(stance_foot, dtype=float).reshape(NR)
+            if given is not None and np.all(np.isfinite(given)):
+                footholds[0] = given
         return MpcSolution(
             x=x, u=u, footholds=footholds, x0=np.array(x0, dtype=float), knot_times=times.copy(),
             stances=plan.stances, interval_mode=plan.interval_mode.copy(), status=status,
