@@ -60,7 +60,8 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         with open(config.log, "a") as fh:
             fh.write(f"{config.x} {config.label} {seed} {os.getpid()} {time.time()}\n")
     return {"value": config.x ** 2 + 0.1 * noise, "fell": bool(noise > 1.0), "nested": {"half": config.x / 2},
-            "series": [1.0, 2.0], "checksum": checksum, "pid": os.getpid()}
+            "series": [1.0, 2.0], "checksum": checksum, "pid": os.getpid(),
+            "omp_threads": os.environ.get("OMP_NUM_THREADS", "unset")}
 
 
 def main(argv=None):

@@ -120,6 +120,7 @@ def test_four_run_sweep_records_errors_and_crashes(tmp_path):
         assert float(rows[x]["nested.half"]) == x / 2
         assert rows[x]["success"] == str(not expected["fell"])
         assert "series" not in rows[x]  # lists are not scalar metrics
+        assert rows[x]["omp_threads"] == "1"  # workers are pinned to one BLAS/OpenMP thread
         key = rows[x]["key"]
         assert (out / "runs" / key / "sweep_demo_experiment.txt").read_text() == f"x={x} seed=7\n"
         record = json.loads((out / "runs" / key / "sweep_demo_experiment.json").read_text())
@@ -183,7 +184,7 @@ def test_ray_backend(tmp_path):
     assert (summary.backend, summary.executed, summary.ok, summary.errors) == ("ray", 3, 1, 2)
     rows = {float(r["x"]): r for r in _csv(out)}
     assert float(rows[1.0]["value"]) == pytest.approx(demo.expected_metrics(demo.Config(x=1.0), 1)["value"])
-    assert rows[2.0]["error"] == "ValueError: demo failure at x=2.0"
+    assert rows[2.0]["error"] == "ValueError: demo failure at x=2.0" and rows[1.0]["omp_threads"] == "1"
     assert "WorkerCrashedError" in rows[3.0]["error"]
     assert (out / "runs" / rows[1.0]["key"] / "sweep_demo_experiment.txt").exists()
 

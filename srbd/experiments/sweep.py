@@ -560,9 +560,14 @@ def _run_pool(tasks: list[dict[str, Any]], workers: int, out: Path,
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
                     try:
-                        on_result(fut.result())
+                        payload = fut.result()
                     except BrokenProcessPool:
                         broken.append(futures[fut])
+                        continue
+                    except Exception as exc:  # noqa: BLE001 - e.g. the worker could not store the run
+                        payload = _crashed(futures[fut], f"task failed outside the experiment: "
+                                                         f"{type(exc).__name__}: {exc}")
+                    on_result(payload)
         except BaseException:
             _terminate_pool(pool)
             raise
