@@ -280,3 +280,10 @@ def test_linearize_at_any_point(params):
     np.testing.assert_allclose(a @ np.concatenate([x, r]) + b_mat @ u + b, model(x, r, u), atol=1e-10)
     for mat_a, mat_b in zip(model.linearize("left"), model.linearize_at(*model.nominal("left"))):
         np.testing.assert_array_equal(mat_a, mat_b)
+
+
+def test_feature_mask_matches_the_sparse_estimator(model):
+    """The estimator's hand-written sparse structure (DESIGN §3) equals the CasADi-derived one, so the MPC's
+    "sparse" residual pattern loses nothing with the sparse estimator."""
+    residual = pytest.importorskip("estimation.residual")
+    np.testing.assert_array_equal(residual.sparsity_pattern("sparse"), model.feature_mask)
