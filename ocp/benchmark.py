@@ -150,8 +150,9 @@ def main() -> None:  # pragma: no cover - a convenience table
             dict(solver="osqp", cone="pyramid"),
             dict(solver="osqp", cone="pyramid", osqp_eps=1e-3, osqp_polishing=False),
             dict(solver="clarabel", cone="soc", rebuild="solver"),
+            dict(solver="clarabel", cone="soc", rebuild="all"),
         ):
-            r = mpc_latency(modes, knots, repeats=100, **kwargs)
+            r = mpc_latency(modes, knots, repeats=10 if kwargs.get("rebuild") == "all" else 100, **kwargs)
             rows.append(r)
             print(f"{modes}x{knots} {kwargs}: median {r['median_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms, "
                   f"cpu median {r['median_cpu_ms']:.2f} ms p99 {r['p99_cpu_ms']:.2f} ms, "
