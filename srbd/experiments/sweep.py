@@ -16,6 +16,7 @@ SPEC (YAML or JSON) names an experiment that follows the convention of ``srbd.ex
       noise: {dist: loguniform, low: 1.0e-4, high: 1.0e-1}   # uniform | loguniform | randint | choice
     seeds: 5                          # or a list [0, 3, 7]
     pythonpath: [.]                   # optional, relative to the SPEC file: for modules outside the package
+    timeout_s: 600                    # optional per-run time limit (SIGALRM in the worker; not in the key)
 
 Every run resolves to a concrete (experiment module, Config, seed) and is keyed by a stable hash of the
 three, so a re-run of the same SPEC skips runs already done. A run is a task (a Ray task when Ray is
@@ -585,6 +586,8 @@ def _run_pool(tasks: list[dict[str, Any]], workers: int, out: Path,
         for task in suspects:
             on_result(_run_isolated(task))
         queue = [t for t in broken if t not in suspects]
+    with contextlib.suppress(OSError):
+        marker_dir.rmdir()
 
 
 def _terminate_pool(pool: ProcessPoolExecutor | None) -> None:
