@@ -11,18 +11,17 @@ the weighted ridge problem over the last ``window`` samples::
 the feature blocks that are structurally non-zero in that row of the nominal model (:data:`SPARSE_PATTERN`),
 so structural zeros of ``W`` are exactly zero.
 
-Implementation. Samples live in a circular buffer (nothing is shifted). The normal equations
-``G = sum w z z^T + ridge I`` (21x21) and ``H = sum w z y^T`` (21x12) are kept in one 33x21 array
-``M = [G; H^T]``, updated per sample by one rank-2 product (add the new sample, remove the one leaving):
-O(d^2), independent of the window. Round-off from the removals cannot accumulate: a second accumulator sums
-(additions only, a chunk of samples at a time) the samples since its last restart, and when it holds exactly
-the window it replaces ``M`` (default, no latency spike); with ``refactor_every=k``, ``M`` is instead
-recomputed from the buffer every ``k`` samples. A removal that would cancel most of ``M`` (a huge sample
-leaving) triggers an immediate recomputation. ``estimate()`` solves lazily (only after a change) by a
-Cholesky factorisation and solve, LAPACK ``dposv`` (= potrf + potrs, the routines behind
-``scipy.linalg.cho_factor/cho_solve``) called directly, in place, to skip the wrappers' checks and copies.
-The sparse problem's four block-row systems are solved as one block-diagonal system, which is exactly
-equivalent (the factor's off-diagonal blocks are zero).
+Implementation. Samples live in a circular buffer (nothing is shifted). The normal equations ``G = sum w z z^T
++ ridge I`` (21x21) and ``H = sum w z y^T`` (21x12) are kept in one 33x21 array ``M = [G; H^T]``, updated per
+sample by two in-place BLAS rank-1 updates (``dger``: add the new sample, remove the one leaving): O(d^2),
+independent of the window. Round-off from the removals cannot accumulate: a second accumulator sums (additions
+only, a chunk of samples at a time) the samples since its last restart, and when it holds exactly the window
+it replaces ``M`` (default, no latency spike); with ``refactor_every=k``, ``M`` is instead recomputed from the
+buffer every ``k`` samples. A removal that would cancel most of ``M`` (a huge sample leaving) triggers an
+immediate recomputation. ``estimate()`` solves lazily (only after a change) by a Cholesky factorisation and
+solve, LAPACK ``dposv`` (= potrf + potrs, the routines behind ``scipy.linalg.cho_factor/cho_solve``) called
+directly, in place, to skip the wrappers' checks and copies. The sparse problem's four block-row systems are
+solved as one block-diagonal system, which is exactly equivalent (the factor's off-diagonal blocks are zero).
 
 Impacts: ``mark_impact()`` (call it when touchdown is detected) multiplies the weights of the samples in a
 window around the impact by ``impact_weight`` ("downweight") or by 0 ("skip": the samples keep their slot, so
@@ -35,7 +34,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 
 NX, NR, NU = 12, 3, 5
 NXR = NX + NR  # columns of A
@@ -145,6 +144,7 @@ class ResidualEstimatorConfig:
 
 
 _posv = lapack.get_lapack_funcs("posv", dtype=np.float64)
+_ger = blas.get_blas_funcs("ger", dtype=np.float64)
 
 
 _F64 = np.dtype(np.float64)
@@ -208,21 +208,17 @@ class ResidualEstimator:
         self._F = np.zeros((NV, NZ))  # rolling accumulator: additions only, restarted every window
         self._chunk = min(16, n)
         self._ridge_diag = (np.arange(NZ), np.arange(NZ))
-        # scratch: P = [new sample; leaving sample] (2 x 33), nom = [A, B, b] (12 x 21), contiguous so that
-        # one isfinite() covers every input of add()
-        self._buf = np.zeros(2 * NV + NY * NZ)
-        self._P = self._buf[:2 * NV].reshape(2, NV)
-        self._P21 = self._P[:, :NZ]
-        self._v = self._P[0]
+        self._MT = self._M.T  # F-ordered 21 x 33 view: BLAS ger updates it in place
+        # scratch: v = [z, y] (33) and nom = [A, B, b] (12 x 21), contiguous so that one isfinite() covers
+        # every input of add()
+        self._buf = np.zeros(NV + NY * NZ)
+        self._v = self._buf[:NV]
         self._z = self._v[:NZ]
         self._vx, self._vr, self._vu = self._z[0:NX], self._z[NX:NXR], self._z[NXR:NZ - 1]
         self._vy = self._v[NZ:]
-        self._nom = self._buf[2 * NV:].reshape(NY, NZ)
+        self._nom = self._buf[NV:].reshape(NY, NZ)
         self._nA, self._nB, self._nb = self._nom[:, :NXR], self._nom[:, NXR:NZ - 1], self._nom[:, NZ - 1]
         self._nz = np.empty(NY)
-        self._wc = np.zeros((2, 1))
-        self._Pw = np.empty((2, NV))
-        self._PwT = self._Pw.T
         self._T = np.empty((NV, NZ))
         self._build_solver_indices()
         self.reset()
@@ -272,7 +268,8 @@ class ResidualEstimator:
         self._V[:] = 0.0
         self._w[:] = 0.0
         self._s[:] = 0.0
-        self._P[:] = 0.0
+        self._buf[:] = 0.0
+        self._z[NZ - 1] = 1.0  # the constant feature; add() never overwrites it
         self._M[:] = 0.0
         self._M[self._ridge_diag] = self.config.ridge
         self._F[:] = self._M
@@ -332,13 +329,12 @@ class ResidualEstimator:
         self._vx[...] = _chk("x", x, (NX,))
         self._vr[...] = _chk("r", r, (NR,))
         self._vu[...] = _chk("u", u, (NU,))
-        self._z[NZ - 1] = 1.0
         self._nA[...] = _chk("A", A, (NY, NXR))
         self._nB[...] = _chk("B", B, (NY, NU))
         self._nb[...] = _chk("b", b, (NY,))
         np.dot(self._nom, self._z, out=self._nz)
         np.subtract(_chk("xdot", xdot, (NX,)), self._nz, out=self._vy)
-        # a non-finite xdot shows up in the label, A, B, b in nom, x, r, u in z (row 1 of P is always finite)
+        # a non-finite xdot shows up in the label, A, B, b in nom, x, r, u in z
         if not np.isfinite(self._buf).all():
             raise ValueError("non-finite value in x, r, u, xdot, A, B or b; sample rejected")
         if impact:
@@ -352,21 +348,21 @@ class ResidualEstimator:
             weight *= self._impact_factor()
         n = cfg.window
         slot = seq % n
-        v, P, wc = self._v, self._P, self._wc
+        v, MT = self._v, self._MT
         s_new = weight * float(v.dot(v))
         full = self._count == n
-        wc[0, 0] = weight
-        if full:  # the oldest sample lives in the slot we overwrite: add the new one and remove it at once
-            P[1] = self._V[slot]
-            wc[1, 0] = -self._w[slot]
+        # M^T += w z v^T (BLAS dger, in place), then remove the oldest sample, which lives in the slot we
+        # are about to overwrite
+        if _ger(weight, self._z, v, a=MT, overwrite_a=1) is not MT:
+            raise RuntimeError("BLAS ger did not update in place")
+        if full:
+            old, w_old = self._V[slot], float(self._w[slot])
+            if w_old != 0.0:
+                _ger(-w_old, old[:NZ], old, a=MT, overwrite_a=1)
             s_old = self._s[slot]
         else:
-            wc[1, 0] = 0.0
             s_old = 0.0
             self._count += 1
-        np.multiply(P, wc, out=self._Pw)
-        np.dot(self._PwT, self._P21, out=self._T)  # w v z^T - w_old v_old z_old^T
-        np.add(self._M, self._T, out=self._M)
         self._scale += s_new - s_old
         refactor = full and s_old > cfg.drift_ratio * self._scale
         self._V[slot] = v
