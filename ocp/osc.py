@@ -35,7 +35,9 @@ Interface used by the closed loop (``LowLevelController.update(t, q, v, plan) ->
   ``liftoff_time`` (s) of the swing; ``swing_height`` apex clearance (m) (default from the config);
 * ``pelvis_rpy`` (3,) desired pelvis roll-pitch-yaw (ZYX convention, rad) or ``pelvis_rotation`` (3, 3);
 * ``com_height`` (m, world z of the CoM) or ``base_height`` (pelvis z), ``com_xy`` (2,) used in double
-  support, ``com_velocity`` (3,) desired CoM velocity (m/s).
+  support, ``com_velocity`` (3,) desired CoM velocity (m/s);
+* ``impact_foot``: the foot whose impact the impact-invariant projection considers around ``touchdown_time``
+  (default: the swing foot; set it to the foot that just landed in the double support after a touchdown).
 
 The controller takes a :class:`RobotSpec` (pinocchio free-flyer model, contact points per foot, point-to-point
 loops, actuated joints and limits), so it is not Cassie-specific; :func:`RobotSpec.from_cassie` builds it from
@@ -239,6 +241,7 @@ class LowLevelPlan:
     base_height: float | None = None
     com_xy: np.ndarray | None = None
     com_velocity: np.ndarray | None = None
+    impact_foot: str | None = None
 
 
 @dataclass
@@ -662,6 +665,11 @@ class LowLevelController:
         self._swing_start: dict[str, np.ndarray] = {}
         self._swing_t0 = 0.0
 
+    @classmethod
+    def from_cassie(cls, cassie, config: OscConfig | None = None) -> LowLevelController:
+        """Controller for ``srbd.cassie.load_cassie(...)``'s description."""
+        return cls(RobotSpec.from_cassie(cassie), config)
+
     # ------------------------------------------------------------------ helpers
     def _add_point_frame(self, name, link, point) -> int:
         model = self.model
@@ -910,8 +918,9 @@ class LowLevelController:
             xy = plan.com_xy
             if xy is None:
                 xy = np.mean([self.data.oMf[f].translation[:2] for f in cpts], axis=0)
-            a_xy = (-cfg.kp_com_xy * (self.com[:2] - xy) - cfg.kd_com_xy * (self.vcom[:2] - vd[:2])
-                    - self.com_drift[:2])
+            a_xy = (-cfg.kp_com_xy * (self.com[:2] - xy) - self.com_drift[:2]
+                    - cfg.kd_com_xy * self._proj(self.Jcom[:2], self.vcom[:2] - vd[:2], cfg.kd_com_xy,
+                                                 len(tasks)))
             tasks.append((self.Jcom[:2], a_xy, cfg.w_com))
         elif cfg.w_com_sagittal > 0 and (plan.com_xy is not None or plan.com_velocity is not None):
             # single stance: the foot can push a pitch moment, so the CoM along the heading is controllable
@@ -971,13 +980,15 @@ class LowLevelController:
         return self._project(tasks)
 
     def _impact_directions(self, t, v, plan, swing_feet):
-        """``M⁻¹ J_impᵀ`` (nv, 3k) of the swing foot's contact points inside the impact window, else None."""
+        """``M⁻¹ J_impᵀ`` (nv, 3k) of the impacting foot's contact points inside the impact window (``|t -
+        touchdown_time| < impact_window``), else None. The impacting foot is ``plan.impact_foot`` (e.g. the
+        foot that just landed, in the double support after a touchdown) or else the swing foot."""
         cfg = self.config
-        if not (cfg.impact_invariant and swing_feet and plan.touchdown_time is not None
+        feet = [plan.impact_foot] if plan.impact_foot is not None else swing_feet
+        if not (cfg.impact_invariant and feet and plan.touchdown_time is not None
                 and abs(t - plan.touchdown_time) < cfg.impact_window):
             return None
-        Jimp = np.vstack([self.point_kinematics(f, v)[1] for foot in swing_feet
-                          for f in self.foot_points(foot)])
+        Jimp = np.vstack([self.point_kinematics(f, v)[1] for foot in feet for f in self.foot_points(foot)])
         return scipy.linalg.solve(self.M, Jimp.T, assume_a="pos")
 
     def _proj(self, J, vel_err, kd=None, task=None):

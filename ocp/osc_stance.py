@@ -152,7 +152,9 @@ class StandingController:
 class SteppingConfig:
     """Stepping in place: CoM height (m), step width (m between foot centres), swing apex (m), capture-point
     gain (1: foot on the capture point), height PD gains for the stance force plan (1/s², 1/s), velocity
-    command (m/s, world xy; 0 = in place)."""
+    command (m/s, world xy; 0 = in place), ``swing_duration`` (s, the swing trajectory's planned touchdown
+    after lift-off; None = the schedule's single support; set it apart from the schedule to make the FSM
+    switch at a wrong time on purpose, with ``FsmConfig(use_contact=False)``)."""
 
     com_height: float = 0.83
     base_height: float = 0.95
@@ -163,6 +165,7 @@ class SteppingConfig:
     kd_height: float = 20.0
     velocity: tuple[float, float] = (0.0, 0.0)
     max_step: float = 0.25
+    swing_duration: float | None = None
     home_gain: float = 1.0
     max_home_velocity: float = 0.3
     ds_shift: float = 0.5
@@ -213,8 +216,11 @@ class SteppingController:
             # shift the CoM towards the next stance foot before it takes the weight
             mid = 0.5 * (ctrl.foot_position("left") + ctrl.foot_position("right"))[:2]
             nxt = ctrl.foot_position(self.fsm.next_stance)[:2]
+            landed = self.fsm.events[-1] if self.fsm.events and self.fsm.events[-1][1] != "liftoff" else None
             plan = make_plan(stance="double", com_height=cfg.com_height, pelvis_rpy=[0, 0, yaw],
-                             com_xy=mid + cfg.ds_shift * (nxt - mid), com_velocity=[*vcmd, 0.0])
+                             com_xy=mid + cfg.ds_shift * (nxt - mid), com_velocity=[*vcmd, 0.0],
+                             touchdown_time=None if landed is None else landed[0],
+                             impact_foot=None if landed is None else landed[2])
             self._target = None
         else:
             swing = self.fsm.swing_foot()
@@ -238,7 +244,8 @@ class SteppingController:
             force = max(fz, 0.0) * lever / max(lever[2], 0.3)
             plan = make_plan(stance=mode, force=force, moment=np.zeros(3),
                              swing_target=target, liftoff_time=self.fsm.swing_start,
-                             touchdown_time=self.fsm.planned_touchdown, swing_height=cfg.swing_height,
+                             touchdown_time=self.fsm.planned_touchdown if cfg.swing_duration is None
+                             else self.fsm.swing_start + cfg.swing_duration, swing_height=cfg.swing_height,
                              com_height=cfg.com_height, pelvis_rpy=[0, 0, yaw], com_xy=self.home,
                              com_velocity=[*vdes, 0.0])
             self._target = target

@@ -34,6 +34,7 @@ class Config:
     stance_force: str = "track"
     w_force: float = 1e-3
     use_contact: bool = True
+    swing_duration: float | None = None
     impact_invariant: bool = False
     dt: float = 0.0005
     control_decimation: int = 1
@@ -70,7 +71,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     stepper = SteppingController(
         ctrl, schedule,
         SteppingConfig(com_height=float(ctrl.com[2]), step_width=config.step_width,
-                       swing_height=config.swing_height),
+                       swing_height=config.swing_height, swing_duration=config.swing_duration),
         FsmConfig(use_contact=config.use_contact))
     n = int(round(config.duration / config.dt))
     log = {k: [] for k in ("t", "com_x", "com_y", "com_z", "z", "fz_l", "fz_r", "mode", "tau_ratio", "tick")}
