@@ -4,25 +4,31 @@ One QP per tick over ``z = [v̇ (nv), λ_c (3 per active contact point), λ_loop
 
 * hard equalities: the full dynamics ``M v̇ + h = S τ + J_cᵀ λ_c + J_loopᵀ λ_loop``, the loop-closure
   acceleration ``J_loop v̇ + J̇_loop v = -Kp e - Kd J_loop v`` and stance no-slip ``J_c v̇ + J̇_c v = -Kd J_c v``.
-  The constraint rows are stacked and reduced to an orthonormal basis of their row space (SVD, rank revealed),
-  so the redundant rows of a four-bar loop (rank 2 of 3) or a line contact (rank 5 of 6) never make the KKT
-  system singular;
-* inequalities: friction cone on every active contact point (linear pyramid, or the exact second-order cone
-  in the Clarabel path), a minimum normal force, torque limits;
-* cost: a weighted sum of task-space PD objectives ``‖J_t v̇ + J̇_t v - a_t*‖²`` (pelvis orientation, CoM height
-  or position, swing-foot points along a swing trajectory, a posture term on the actuated joints), optional
-  tracking of the planned stance wrench, and small regularization of every variable.
+  The constraint rows are stacked and reduced to independent combinations spanning their row space, so the
+  redundant rows of a line contact (rank 5 of 6) or a four-bar loop (rank 2 of 3) never make the KKT system
+  singular: analytically for one- and two-point feet with full-rank loops (``constraint_basis="analytic"``,
+  the default), else by an SVD with rank revealed (``"svd"``);
+* inequalities: friction cone on every active contact point (inscribed linear pyramid ``|f_x|, |f_y| <=
+  μ/√2 f_z``, or the exact second-order cone ``cone="soc"`` in the Clarabel path), a minimum normal force,
+  torque limits;
+* cost: a weighted sum of task-space PD objectives ``w‖J_t v̇ + J̇_t v - a_t*‖²``: pelvis orientation; CoM
+  height (or pelvis height); CoM xy in double support, the CoM along the pelvis heading in single stance
+  (the foot's pitch moment makes it controllable); the swing foot's centre along a swing trajectory from
+  lift-off to the foothold, plus its toe-heel vector kept level and aligned with the heading; a weak posture
+  term on the actuated joints only (never on the achilles rods' spin DoF); optional tracking of the planned
+  stance wrench; small regularization of every variable.
 
-Solver: the equality-constrained QP is solved exactly with one dense KKT solve (the fast path); when its
-contact forces leave the friction pyramid or its torques leave the limits, the full QP is solved with Clarabel
-(the fallback). Both paths are counted in :class:`OscStats`.
+Solver, exact at every tick: (1) the equality-constrained QP by one dense KKT solve (the fast path); (2) if
+its contact forces leave the pyramid or its torques leave the limits, the inequality QP by the dual active-set
+method of Goldfarb & Idnani, started from (1) (exact; a few KKT-sized solves); (3) Clarabel if (2) does not
+finish in ``active_set_iterations`` or ``cone="soc"``. The path taken is counted in :class:`OscStats`.
 
 Stance force (``OscConfig.stance_force``):
 
 * ``"jacobian"`` (the report): the planned stance wrench is mapped to the stance leg's actuated joints by the
   static contact-Jacobian map ``S τ + J_cᵀ f + J_loopᵀ λ_loop = 0`` on the leg's joints (``τ = -Jᵀf`` with the
   loop respected, least squares); those torques are fixed in the QP (hard rows) and the QP chooses the rest.
-* ``"track"``: the planned wrench is a weighted objective on the contact forces inside the QP.
+* ``"track"`` (default): the planned wrench is a weighted objective (``w_force``) on the contact forces.
 * ``"none"``: the wrench plan is ignored; the QP distributes contact forces (whole-body control).
 
 Interface used by the closed loop (``LowLevelController.update(t, q, v, plan) -> tau``) — ``plan`` is a
@@ -41,7 +47,17 @@ Interface used by the closed loop (``LowLevelController.update(t, q, v, plan) ->
 
 The controller takes a :class:`RobotSpec` (pinocchio free-flyer model, contact points per foot, point-to-point
 loops, actuated joints and limits), so it is not Cassie-specific; :func:`RobotSpec.from_cassie` builds it from
-``srbd.cassie``.
+``srbd.cassie``. Closed loop with an MPC (sketch; ``ocp.osc_stance`` has the FSM and the simple planners)::
+
+    ctrl = LowLevelController.from_cassie(sim.cassie, OscConfig())
+    fsm = StanceFSM(StepSchedule(...))
+    while ...:
+        q, v = sim.state()
+        stance = fsm.update(sim.time, {f: c.force[2] for f, c in sim.contact_forces().items()})
+        plan = LowLevelPlan(stance=stance, force=f_mpc, moment=tau_mpc, swing_target=foothold,
+                            liftoff_time=fsm.swing_start, touchdown_time=fsm.planned_touchdown,
+                            pelvis_rpy=[0, 0, yaw_ref], com_height=z_ref, com_velocity=v_ref)
+        sim.step(ctrl.update(sim.time, q, v, plan))
 """
 
 from __future__ import annotations

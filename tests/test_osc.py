@@ -157,6 +157,19 @@ def test_inequality_path_matches_osqp_and_respects_cone(iterations, path):
     assert np.allclose(z[c["nv"]:c["nv"] + c["nc"]], z_ref[c["nv"]:c["nv"] + c["nc"]], atol=1e-2)
 
 
+def test_second_order_cone_path():
+    spec, q, v = _toy(1)
+    cfg = OscConfig(kd_contact=0.0, kp_loop=0.0, kd_loop=0.0, friction=0.3, min_normal_force=5.0, cone="soc")
+    ctrl = LowLevelController(spec, cfg)
+    ctrl.update(0.0, q, v, make_plan(stance="double", com_height=0.3, com_xy=[0.5, 0.5]))
+    sol = ctrl.last
+    assert sol.path == "clarabel"
+    f = sol.contact_forces
+    assert np.all(np.linalg.norm(f[:, :2], axis=1) <= 0.3 * f[:, 2] + 1e-5)
+    assert np.all(f[:, 2] >= 5.0 - 1e-5)
+    _check_equations(ctrl, q, v, ["left", "right"], 1e-6)
+
+
 @pytest.mark.parametrize("stance", ["double", "right"])
 def test_analytic_constraint_basis_equals_svd(stance):
     spec, q, v = _toy(3)
