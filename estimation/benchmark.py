@@ -173,12 +173,17 @@ def _time(est, data, nominal, start: int, count: int):
 
 
 def estimator_benchmark(windows=(140, 200, 1000), structures=("dense", "sparse"), samples: int = 2000,
-                        baseline_samples: int = 300, ridge: float = 0.2, seed: int = 0) -> dict:
-    """Median / p99 microseconds per sample of add + estimate for the incremental estimator and both refits.
+                        baseline_samples: int = 300, ridge: float = 0.2, seed: int = 0,
+                        rounds: int = 5) -> dict:
+    """Median / p99 microseconds per sample of add + estimate for the incremental estimator and the refits.
 
-    Returns a JSON-able dict: ``rows`` (one per structure, window, method), ``summary`` per structure and
-    window (medians, speed-ups, agreement of the three estimates), ``targets`` (DESIGN §6) and the settings.
+    The methods are timed interleaved, in ``rounds`` blocks each, so machine load affects them alike;
+    ``best_block_median_us`` (the lowest block median) approximates a quiet machine. Returns a JSON-able
+    dict: ``rows`` (one per structure, window, method), ``summary`` per structure and window (medians,
+    speed-ups, agreement of the estimates), ``targets`` (DESIGN §6), ``solver_choice``, settings, platform.
     """
+    if not (isinstance(rounds, int) and 1 <= rounds <= min(samples, baseline_samples)):
+        raise ValueError(f"rounds must be an integer in [1, min(samples, baseline_samples)], got {rounds!r}")
     rng = np.random.default_rng(seed)
     load_start = os.getloadavg()[0]
     rows, summary = [], {}
@@ -195,24 +200,33 @@ def estimator_benchmark(windows=(140, 200, 1000), structures=("dense", "sparse")
                 "normal": _BatchRefit(structure, window, ridge, "normal"),
                 "lstsq": _BatchRefit(structure, window, ridge, "lstsq"),
             }
-            results = {}
-            for method, est in estimators.items():
+            counts = {m: samples if m == "incremental" else baseline_samples for m in estimators}
+            for est in estimators.values():
                 for k in range(window):  # fill the window (untimed)
                     est.add(X[k], R[k], U[k], Xdot[k], *nominal)
-                count = samples if method == "incremental" else baseline_samples
-                t_add, t_all = _time(est, data, nominal, window, count)
+            # interleave the methods in `rounds` blocks so a burst of load hits all of them alike
+            times = {m: ([], []) for m in estimators}
+            for rnd in range(rounds):
+                for method, est in estimators.items():
+                    lo, hi = counts[method] * rnd // rounds, counts[method] * (rnd + 1) // rounds
+                    t_add, t_all = _time(est, data, nominal, window + lo, hi - lo)
+                    times[method][0].append(t_add)
+                    times[method][1].append(t_all)
+            results = {}
+            for method, est in estimators.items():
                 # bring every estimator to the same last sample for the agreement check
-                for k in range(window + count, window + max(samples, baseline_samples)):
+                for k in range(window + counts[method], n_total):
                     est.add(X[k], R[k], U[k], Xdot[k], *nominal)
-                W = np.hstack([est.estimate()[0], est.estimate()[1], est.estimate()[2][:, None]])
-                results[method] = W
-                row = {
-                    "structure": structure, "window": window, "method": method, "samples": count,
+                A_hat, B_hat, b_hat = est.estimate()
+                results[method] = np.hstack([A_hat, B_hat, b_hat[:, None]])
+                t_add, t_all = np.concatenate(times[method][0]), np.concatenate(times[method][1])
+                rows.append({
+                    "structure": structure, "window": window, "method": method, "samples": counts[method],
                     "median_us": float(np.median(t_all)), "p99_us": float(np.percentile(t_all, 99)),
                     "mean_us": float(np.mean(t_all)), "max_us": float(np.max(t_all)),
+                    "best_block_median_us": float(min(np.median(t) for t in times[method][1] if t.size)),
                     "add_median_us": float(np.median(t_add)),
-                }
-                rows.append(row)
+                })
             mine = rows[-len(estimators):]
             med = {r["method"]: r["median_us"] for r in mine}
             ref = results["lstsq"]
@@ -243,7 +257,8 @@ def estimator_benchmark(windows=(140, 200, 1000), structures=("dense", "sparse")
     return {
         "rows": rows, "summary": summary, "targets": targets, "solver_choice": solver_choice(seed=seed),
         "settings": {"windows": [int(w) for w in windows], "structures": list(structures), "samples": samples,
-                     "baseline_samples": baseline_samples, "ridge": ridge, "seed": seed},
+                     "baseline_samples": baseline_samples, "ridge": ridge, "seed": seed,
+                     "rounds": rounds},
         "platform": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
                      "cpu": _cpu_model(), "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                      "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
@@ -254,11 +269,12 @@ def estimator_benchmark(windows=(140, 200, 1000), structures=("dense", "sparse")
 
 
 def format_table(result: dict) -> str:
-    lines = [f"{'structure':9} {'N':>5} {'method':12} {'median us':>10} {'p99 us':>9} {'add-only us':>12}"]
+    lines = [f"{'structure':9} {'N':>5} {'method':17} {'median us':>10} {'p99 us':>9} {'best block':>10} "
+             f"{'add-only us':>12}"]
     for r in result["rows"]:
         add = f"{r['add_median_us']:12.1f}" if r["method"] == "incremental" else " " * 12
-        lines.append(f"{r['structure']:9} {r['window']:5d} {r['method']:12} {r['median_us']:10.1f} "
-                     f"{r['p99_us']:9.1f} {add}")
+        lines.append(f"{r['structure']:9} {r['window']:5d} {r['method']:17} {r['median_us']:10.1f} "
+                     f"{r['p99_us']:9.1f} {r['best_block_median_us']:10.1f} {add}")
     lines.append("")
     for key, s in result["summary"].items():
         lines.append(f"{key:14} x{s['speedup_vs_lstsq']:6.1f} vs lstsq, "
@@ -283,10 +299,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--samples", type=int, default=2000)
     parser.add_argument("--baseline-samples", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--json", type=str, default=None, help="also write the result dict here")
     args = parser.parse_args(argv)
     result = estimator_benchmark(tuple(args.windows), tuple(args.structures), args.samples,
-                                 args.baseline_samples, seed=args.seed)
+                                 args.baseline_samples, seed=args.seed, rounds=args.rounds)
     print(format_table(result))
     if args.json:
         with open(args.json, "w") as fh:

@@ -132,7 +132,7 @@ def test_analysis_rejects_bad_shapes():
 
 def test_benchmark_function_runs_and_estimates_agree():
     """Not a timing test: the benchmark's four methods return the same estimate and a well-formed dict."""
-    result = estimator_benchmark(windows=(25,), structures=("dense", "sparse"), samples=20,
+    result = estimator_benchmark(windows=(25,), structures=("dense", "sparse"), samples=20, rounds=2,
                                  baseline_samples=5)
     assert len(result["rows"]) == 2 * 4
     for s in result["summary"].values():
