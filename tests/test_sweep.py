@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -72,6 +73,25 @@ def test_grid_random_seeds_expand_and_keys_are_stable(tmp_path):
          "base": {"label": "a", "work": draws[0][1]}}))
     assert bare[0].key == runs[0].key
     assert runs[0].config == {**vars(demo.Config()), "label": "a", "x": draws[0][0], "work": draws[0][1]}
+
+
+def test_nested_dataclass_fields_by_dotted_name():
+    @dataclasses.dataclass(frozen=True)
+    class Inner:
+        horizon: int = 5
+        tol: float = 1e-6
+
+    @dataclasses.dataclass(frozen=True)
+    class Outer:
+        gain: float = 1.0
+        mpc: Inner = Inner()
+
+    got = sweep.apply_overrides(Outer(), {"gain": 2.0, "mpc.horizon": "10", "mpc.tol": 1e-3})
+    assert got == Outer(gain=2.0, mpc=Inner(horizon=10, tol=1e-3))
+    with pytest.raises(ValueError, match="no parameter 'horizn'"):
+        sweep.apply_overrides(Outer(), {"mpc.horizn": 3})
+    with pytest.raises(ValueError, match="not a dataclass"):
+        sweep.apply_overrides(Outer(), {"gain.x": 3})
 
 
 def test_spec_errors_are_clear(tmp_path):

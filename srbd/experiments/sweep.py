@@ -8,7 +8,7 @@ SPEC (YAML or JSON) names an experiment that follows the convention of ``srbd.ex
 
     experiment: residual_accuracy     # srbd.experiments.<name>, or any dotted module path
     quick: false                      # base config: Config.quick() (true) or Config() (false)
-    base: {horizon: 10}               # fixed overrides of Config fields
+    base: {horizon: 10}               # fixed overrides of Config fields ("mpc.horizon": a nested one)
     grid: {window: [35, 70, 140, 280], ridge: [0.02, 0.2, 2.0]}      # Cartesian product
     random:                           # and/or a random sample (crossed with the grid)
       samples: 20                     #   number of draws
@@ -329,10 +329,37 @@ def import_experiment(experiment: str, pythonpath: Sequence[str] = ()) -> Module
     raise AssertionError("unreachable")
 
 
+def apply_overrides(config: Any, overrides: dict[str, Any]) -> Any:
+    """``config`` with ``overrides`` applied by ``common.config_from_overrides``; a dotted name
+    ``"mpc.horizon"`` sets a field of a nested dataclass field."""
+    flat = {k: v for k, v in overrides.items() if "." not in k}
+    nested: dict[str, dict[str, Any]] = {}
+    for k, v in overrides.items():
+        if "." in k:
+            head, rest = k.split(".", 1)
+            nested.setdefault(head, {})[rest] = v
+    config = config_from_overrides(type(config), config, flat)
+    for head, sub in nested.items():
+        if head not in {f.name for f in dataclasses.fields(config)}:
+            raise ValueError(f"{type(config).__qualname__} has no parameter {head!r}")
+        inner = getattr(config, head)
+        if not dataclasses.is_dataclass(inner):
+            raise ValueError(f"{type(config).__qualname__}.{head} is not a dataclass; cannot set "
+                             f"{sorted(sub)} inside it")
+        config = dataclasses.replace(config, **{head: apply_overrides(inner, sub)})
+    return config
+
+
 def build_config(module: ModuleType, quick: bool, overrides: dict[str, Any]) -> Any:
-    """``Config.quick()`` or ``Config()`` with ``overrides`` applied by ``common.config_from_overrides``."""
+    """``Config.quick()`` or ``Config()`` with ``overrides`` applied (see :func:`apply_overrides`)."""
     base = module.Config.quick() if quick else module.Config()
-    return config_from_overrides(module.Config, base, overrides)
+    return apply_overrides(base, overrides)
+
+
+def _lookup(cfg: dict[str, Any], name: str) -> Any:
+    for part in name.split("."):
+        cfg = cfg[part]
+    return cfg
 
 
 def expand(spec: SweepSpec, quick: bool | None = None) -> list[RunSpec]:
@@ -353,7 +380,7 @@ def expand(spec: SweepSpec, quick: bool | None = None) -> list[RunSpec]:
             raise ValueError(f"spec point {point} does not give a valid {module.__name__}.Config: "
                              f"{exc}") from exc
         cfg = to_jsonable(config)
-        params = tuple((p, cfg[p]) for p in spec.swept)
+        params = tuple((p, _lookup(cfg, p)) for p in spec.swept)
         resolved.append((overrides, cfg, params))
     for seed in spec.seeds:
         for overrides, cfg, params in resolved:
