@@ -155,3 +155,25 @@ def replay(x, r, u, xdot, A, B, b, impacts=(), every: int = 1, **estimator_kwarg
         err_post[t] = np.linalg.norm(label - W @ z)
     return {"A_hat": A_hat, "B_hat": B_hat, "b_hat": b_hat, "error_nominal": err_nom,
             "error_prior": err_prior, "error_posterior": err_post, "config": est.config}
+
+
+def prediction_error_summary(errors: dict, times, impact_times, window: float = 0.01) -> dict:
+    """Figure 3 / 6 numbers: for each named error series (T,) (e.g. ``{"nominal": ..., "dense": ...,
+    "sparse": ...}`` from :func:`replay`), statistics (count, max, median, p95) near impacts (samples within
+    ``window`` s of one) and mid-stride; NaNs (e.g. the first prior error) are left out. JSON-able."""
+    t = np.asarray(times, dtype=float)
+    if t.ndim != 1 or t.size < 1 or not np.isfinite(t).all():
+        raise ValueError("times must be a finite 1-D array")
+    imp = np.asarray(impact_times, dtype=float).reshape(-1)
+    if not (np.isfinite(window) and window >= 0):
+        raise ValueError(f"window must be a finite number >= 0, got {window!r}")
+    near = (np.abs(t[:, None] - imp[None, :]) <= window).any(axis=1) if imp.size else np.zeros(t.size, bool)
+    out = {"window_s": float(window), "impacts": int(imp.size)}
+    for name, series in errors.items():
+        e = np.asarray(series, dtype=float)
+        if e.shape != t.shape:
+            raise ValueError(f"errors[{name!r}] must have shape {t.shape}, got {e.shape}")
+        ok = ~np.isnan(e)
+        out[name] = {"near_impact": _stats(e[ok & near]), "mid_stride": _stats(e[ok & ~near]),
+                     "all": _stats(e[ok])}
+    return out

@@ -168,3 +168,19 @@ def test_replay_matches_manual_loop_and_recovers_truth():
     assert not np.array_equal(held["B_hat"][19], held["B_hat"][20])
     with pytest.raises(ValueError):
         replay(x, r[:-1], u, xdot, A, B, b)
+
+
+def test_prediction_error_summary_splits_near_and_mid():
+    from estimation.analysis import prediction_error_summary
+
+    times = np.arange(100) / 100
+    err = np.ones(100)
+    err[48:53] = 10.0  # the impact at t = 0.5 +- 0.025
+    err[0] = np.nan
+    out = prediction_error_summary({"nominal": err, "zero": np.zeros(100)}, times, [0.5], window=0.025)
+    assert out["nominal"]["near_impact"] == {"count": 5, "max": 10.0, "median": 10.0, "p95": 10.0}
+    assert out["nominal"]["mid_stride"]["max"] == 1.0 and out["nominal"]["mid_stride"]["count"] == 94
+    assert out["nominal"]["all"]["count"] == 99 and out["zero"]["all"]["max"] == 0.0
+    json.dumps(out)
+    with pytest.raises(ValueError):
+        prediction_error_summary({"bad": err[:5]}, times, [0.5])
