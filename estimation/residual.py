@@ -284,6 +284,26 @@ class ResidualEstimator:
         self._dirty = True
         self._cache = None
 
+    _ARRAYS = ("_V", "_w", "_s", "_M", "_F")
+    _SCALARS = ("_fresh_start", "_f_end", "_n", "_count", "_scale", "_since_refactor", "_impact_until")
+
+    def __getstate__(self) -> dict:
+        """Pickle/deepcopy support: the config and the data; the internal views are rebuilt on load."""
+        state = {"config": self.config, "impacts": list(self._impacts)}
+        state.update({k: getattr(self, k).copy() for k in self._ARRAYS})
+        state.update({k: getattr(self, k) for k in self._SCALARS})
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.config = state["config"]
+        self._setup()
+        for k in self._ARRAYS:
+            getattr(self, k)[...] = state[k]
+        for k in self._SCALARS:
+            setattr(self, k, state[k])
+        self._impacts = list(state["impacts"])
+        self._dirty = True
+
     @property
     def count(self) -> int:
         """Number of samples held (<= window)."""
@@ -323,9 +343,15 @@ class ResidualEstimator:
 
         Raises ValueError on a wrong shape or a non-finite value; the estimator is then exactly unchanged.
         """
+        self._fill_check(x, r, u, xdot, A, B, b, weight)
+        if impact:
+            self.mark_impact()
+        self._push(float(weight))
+
+    def _fill_check(self, x, r, u, xdot, A, B, b, weight) -> None:
+        """Validate a sample into the scratch buffer (sample and label); touches no state. ValueError."""
         if not (isinstance(weight, _REAL) and 0.0 <= weight < math.inf):
             raise ValueError(f"weight must be a finite number >= 0, got {weight!r}")
-        # scratch only until validated
         self._vx[...] = _chk("x", x, (NX,))
         self._vr[...] = _chk("r", r, (NR,))
         self._vu[...] = _chk("u", u, (NU,))
@@ -337,9 +363,6 @@ class ResidualEstimator:
         # a non-finite xdot shows up in the label, A, B, b in nom, x, r, u in z
         if not np.isfinite(self._buf).all():
             raise ValueError("non-finite value in x, r, u, xdot, A, B or b; sample rejected")
-        if impact:
-            self.mark_impact()
-        self._push(float(weight))
 
     def _push(self, weight: float) -> None:
         cfg = self.config
@@ -493,6 +516,55 @@ class ResidualEstimator:
         if not (np.isfinite(z).all() and np.isfinite(nom).all()):
             raise ValueError("non-finite value in x, r, u, A, B or b")
         return (nom + W) @ z
+
+
+class PerStanceEstimator:
+    """One :class:`ResidualEstimator` per stance mode (the report's ``A_hat_s, B_hat_s, b_hat_s``).
+
+    ``add(stance, ...)`` feeds the estimator of the active stance only, so each keeps the residual of its own
+    mode across steps (the MPC horizon needs both: the current mode's fresh one and the next mode's from the
+    previous step). ``mark_impact()`` marks every estimator. All other keyword arguments go to each
+    ``ResidualEstimator``; ``stances`` defaults to ``("left", "right")``.
+    """
+
+    def __init__(self, stances: tuple[str, ...] = ("left", "right"), **estimator_kwargs):
+        stances = tuple(stances)
+        if not stances or len(set(stances)) != len(stances) or not all(isinstance(s, str) for s in stances):
+            raise ValueError(f"stances must be distinct strings, got {stances!r}")
+        self.stances = stances
+        self.estimators = {s: ResidualEstimator(**estimator_kwargs) for s in stances}
+
+    def __getitem__(self, stance: str) -> ResidualEstimator:
+        try:
+            return self.estimators[stance]
+        except (KeyError, TypeError):
+            raise ValueError(f"stance={stance!r} is not allowed; choose one of "
+                             f"{', '.join(map(repr, self.stances))}") from None
+
+    def add(self, stance: str, x, r, u, xdot, A, B, b, weight: float = 1.0, impact: bool = False) -> None:
+        """``ResidualEstimator.add`` on the estimator of ``stance``; ``impact=True`` marks all first."""
+        est = self[stance]
+        if impact:
+            est._fill_check(x, r, u, xdot, A, B, b, weight)  # reject bad input before marking anything
+            self.mark_impact()
+        est.add(x, r, u, xdot, A, B, b, weight=weight)
+
+    def mark_impact(self) -> None:
+        for est in self.estimators.values():
+            est.mark_impact()
+
+    def estimate(self, stance: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self[stance].estimate()
+
+    def predict(self, stance: str, x, r, u, A, B, b) -> np.ndarray:
+        return self[stance].predict(x, r, u, A, B, b)
+
+    def corrected_model(self, stance: str, A, B, b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self[stance].corrected_model(A, B, b)
+
+    def reset(self) -> None:
+        for est in self.estimators.values():
+            est.reset()
 
 
 def residual_label(x, r, u, xdot, A, B, b) -> np.ndarray:

@@ -485,3 +485,61 @@ def test_random_operation_sequences_match_reference(window, structure, refactor_
         if k % 10 == 0 or k > 140:
             W_ref = ref.coefficients()
             assert np.linalg.norm(coeffs(est) - W_ref) <= 1e-10 * max(np.linalg.norm(W_ref), 1e-3), k
+
+
+def test_pickle_and_deepcopy_preserve_state_and_views():
+    import copy
+    import pickle
+
+    rng = np.random.default_rng(15)
+    A, B, b = nominal_model(rng)
+    data = samples(rng, 60, A, B, b, true_residual(rng), noise=0.1)
+    est = ResidualEstimator("sparse", window=25, impact_handling="downweight")
+    for s in data[:40]:
+        est.add(*s, A, B, b)
+    est.mark_impact()
+    clones = [pickle.loads(pickle.dumps(est)), copy.deepcopy(est)]
+    for clone in clones:
+        np.testing.assert_array_equal(coeffs(clone), coeffs(est))
+        assert clone.impacts == est.impacts and clone.count == est.count
+    for s in data[40:]:  # and they evolve identically (in-place BLAS updates still hit the live arrays)
+        for e in [est, *clones]:
+            e.add(*s, A, B, b)
+    for clone in clones:
+        np.testing.assert_array_equal(coeffs(clone), coeffs(est))
+    Z, Y = features_labels(data[-25:], A, B, b)
+    assert rel_err(coeffs(clones[0]), batch_ridge(Z, Y, 0.2, est.window_samples()[2], SPARSE_PATTERN)) < 1e-10
+
+
+def test_per_stance_estimator_routes_samples():
+    from estimation import PerStanceEstimator
+
+    rng = np.random.default_rng(16)
+    models = {s: nominal_model(rng) for s in ("left", "right")}
+    truths = {s: true_residual(rng) for s in ("left", "right")}
+    per = PerStanceEstimator(structure="dense", window=30, ridge=1e-10, impact_handling="downweight")
+    refs = {s: ResidualEstimator("dense", window=30, ridge=1e-10, impact_handling="downweight")
+            for s in ("left", "right")}
+    for step in range(6):  # alternate stances, 40 samples each, touchdown at each switch
+        s = ("left", "right")[step % 2]
+        A, B, b = models[s]
+        for k, sample in enumerate(samples(rng, 40, A, B, b, truths[s])):
+            per.add(s, *sample, A, B, b, impact=k == 0 and step > 0)
+            if k == 0 and step > 0:
+                for ref in refs.values():
+                    ref.mark_impact()
+            refs[s].add(*sample, A, B, b)
+    for s in ("left", "right"):
+        np.testing.assert_array_equal(np.hstack([*per.estimate(s)[:2], per.estimate(s)[2][:, None]]),
+                                      coeffs(refs[s]))
+        np.testing.assert_allclose(coeffs(per[s]), truths[s], atol=1e-6)  # each keeps its own mode's residual
+    with pytest.raises(ValueError, match="'left', 'right'"):
+        per.estimate("both")
+    A, B, b = models["left"]
+    before = _state(per["left"]), _state(per["right"])
+    with pytest.raises(ValueError):
+        per.add("left", np.full(12, np.nan), np.zeros(3), np.zeros(5), np.zeros(12), A, B, b, impact=True)
+    _assert_same_state(before[0], _state(per["left"]))
+    _assert_same_state(before[1], _state(per["right"]))
+    with pytest.raises(ValueError):
+        PerStanceEstimator(stances=("left", "left"))
