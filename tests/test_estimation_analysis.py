@@ -184,3 +184,31 @@ def test_prediction_error_summary_splits_near_and_mid():
     json.dumps(out)
     with pytest.raises(ValueError):
         prediction_error_summary({"bad": err[:5]}, times, [0.5])
+
+
+def test_impact_handling_reduces_post_impact_error_on_spiky_data():
+    """Synthetic log: constant true residual, xdot corrupted by large noise for 10 ticks after each impact.
+    Skipping / down-weighting those samples keeps the residual model accurate in the ticks that follow."""
+    from estimation.analysis import replay
+
+    rng = np.random.default_rng(7)
+    T, window = 900, 140
+    A, B, b = rng.standard_normal((12, 15)), rng.standard_normal((12, 5)), rng.standard_normal(12)
+    W_true = 0.3 * rng.standard_normal((12, 21))
+    x, r, u = rng.standard_normal((T, 12)), rng.standard_normal((T, 3)), rng.standard_normal((T, 5))
+    Z = np.hstack([x, r, u, np.ones((T, 1))])
+    xdot = Z @ (np.hstack([A, B, b[:, None]]) + W_true).T + 0.01 * rng.standard_normal((T, 12))
+    impacts = np.arange(200, T, 200)
+    for i in impacts:
+        xdot[i:i + 10] += 20.0 * rng.standard_normal((10, 12))
+    clean = np.ones(T, bool)
+    for i in impacts:
+        clean[i:i + 10] = False  # judge the model on the clean ticks only
+    kw = dict(structure="dense", window=window, ridge=0.2, impact_window=(0, 12))
+    med = {}
+    for handling in ("none", "downweight", "skip"):
+        out = replay(x, r, u, xdot, A, B, b, impacts=impacts, impact_handling=handling, impact_weight=0.01,
+                     **kw)
+        med[handling] = np.median(out["error_prior"][window:][clean[window:]])
+    assert med["skip"] < 0.2 * med["none"]
+    assert med["downweight"] < 0.5 * med["none"]
