@@ -154,7 +154,8 @@ class SteppingConfig:
     gain (1: foot on the capture point), height PD gains for the stance force plan (1/s², 1/s), velocity
     command (m/s, world xy; 0 = in place), ``swing_duration`` (s, the swing trajectory's planned touchdown
     after lift-off; None = the schedule's single support; set it apart from the schedule to make the FSM
-    switch at a wrong time on purpose, with ``FsmConfig(use_contact=False)``)."""
+    switch at a wrong time on purpose, with ``FsmConfig(use_contact=False)``), ``freeze_fraction`` (the
+    foothold is recomputed every tick until this fraction of the swing, then held)."""
 
     com_height: float = 0.83
     base_height: float = 0.95
@@ -166,6 +167,7 @@ class SteppingConfig:
     velocity: tuple[float, float] = (0.0, 0.0)
     max_step: float = 0.25
     swing_duration: float | None = None
+    freeze_fraction: float = 0.7
     home_gain: float = 1.0
     max_home_velocity: float = 0.3
     ds_shift: float = 0.5
@@ -237,6 +239,9 @@ class SteppingController:
             xy = xy + lateral
             z = ctrl.foot_position(mode)[2]
             target = np.array([xy[0], xy[1], z])
+            phase = (t - self.fsm.swing_start) / self.schedule.single_support
+            if self._target is not None and phase > cfg.freeze_fraction:
+                target = self._target  # late in the swing the foothold is frozen (no last-moment retargeting)
             # LIP force: along stance foot -> CoM (no moment about the CoM), vertical part m (g + PD(height))
             fz = ctrl.mass * (GRAVITY + cfg.kp_height * (cfg.com_height - com[2]) - cfg.kd_height * vcom[2])
             r = ctrl.foot_position(mode)

@@ -109,7 +109,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     ax[1, 0].legend()
     ax[1, 1].hist(arr["tick"] * 1e3, bins=100, range=(0, np.percentile(arr["tick"] * 1e3, 99.5)))
     ax[1, 1].set(title="OSC tick time (ms)", xlabel="ms")
-    fig.suptitle(f"stand: fell={sim.fallen}, max |z err|={err.max() * 100:.2f} cm, "
+    fig.suptitle(f"stand: fell={sim.fallen}, max |z err|={err.max() * 1e3:.3f} mm, "
                  f"median tick {stats['tick_time_median_ms']:.2f} ms")
     fig.tight_layout()
     fig.savefig(Path(out) / "stand.png", dpi=110)

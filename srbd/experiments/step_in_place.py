@@ -35,6 +35,7 @@ class Config:
     w_force: float = 1e-3
     use_contact: bool = True
     swing_duration: float | None = None
+    velocity: tuple[float, float] = (0.0, 0.0)
     impact_invariant: bool = False
     dt: float = 0.0005
     control_decimation: int = 1
@@ -71,11 +72,13 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     stepper = SteppingController(
         ctrl, schedule,
         SteppingConfig(com_height=float(ctrl.com[2]), step_width=config.step_width,
-                       swing_height=config.swing_height, swing_duration=config.swing_duration),
+                       swing_height=config.swing_height, swing_duration=config.swing_duration,
+                       velocity=tuple(config.velocity)),
         FsmConfig(use_contact=config.use_contact))
     n = int(round(config.duration / config.dt))
     log = {k: [] for k in ("t", "com_x", "com_y", "com_z", "z", "fz_l", "fz_r", "mode", "tau_ratio", "tick")}
     touchdowns = []
+    force_err_qp, force_err_sim = [], []
     prev_mode = "double"
     t_start = time.perf_counter()
     for tick in tqdm(range(n), disable=not progress, desc="step_in_place", mininterval=1.0):
@@ -86,6 +89,11 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
             tau = stepper.update(sim.time, q, v, {f: float(c[f].force[2]) for f in c})
         t1 = time.perf_counter()
         mode = stepper.fsm.mode
+        plan = stepper.last_plan
+        if mode != "double" and plan is not None and plan.force is not None:
+            sim_f = c[mode].force  # measured at the previous tick (the plan is recomputed every tick)
+            force_err_qp.append(float(np.linalg.norm(ctrl.last.contact_forces.sum(axis=0) - plan.force)))
+            force_err_sim.append(float(np.linalg.norm(sim_f - plan.force)))
         if prev_mode != "double" and mode == "double" and stepper.last_target is not None:
             foot = "right" if prev_mode == "left" else "left"
             touchdowns.append((sim.time, foot, ctrl.foot_position(foot), stepper.last_target.copy()))
@@ -147,6 +155,8 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
                                                  arr["com_y"] - arr["com_y"][0]))),
         "com_height_error_max_m": float(np.max(np.abs(arr["com_z"] - arr["com_z"][0]))),
         "max_torque_ratio": float(arr["tau_ratio"].max()),
+        "stance_force_error_qp_median_n": float(np.median(force_err_qp)) if force_err_qp else None,
+        "stance_force_error_sim_median_n": float(np.median(force_err_sim)) if force_err_sim else None,
         "qp": stats,
         "real_time_factor": float(sim.time / wall),
     }
