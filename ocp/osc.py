@@ -71,7 +71,6 @@ import numpy as np
 import pinocchio as pin
 import scipy.linalg
 import scipy.sparse as sp
-from scipy.spatial.transform import Rotation
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -724,7 +723,8 @@ class LowLevelController:
 
     def foot_position(self, foot: str) -> np.ndarray:
         """Mean world position of the foot's contact points (after ``compute_terms``)."""
-        return np.mean([self.data.oMf[f].translation for f in self.foot_points(foot)], axis=0)
+        pts = self.foot_points(foot)
+        return sum(self.data.oMf[f].translation for f in pts) / len(pts)
 
     def base_pose(self):
         """World rotation (3, 3) and position (3) of the base link, after ``compute_terms``."""
@@ -903,7 +903,7 @@ class LowLevelController:
         if plan.pelvis_rotation is not None:
             Rd = np.asarray(plan.pelvis_rotation, float)
         elif plan.pelvis_rpy is not None:
-            Rd = Rotation.from_euler("ZYX", np.asarray(plan.pelvis_rpy, float)[::-1]).as_matrix()
+            Rd = pin.rpy.rpyToMatrix(np.asarray(plan.pelvis_rpy, float))  # Rz(yaw) Ry(pitch) Rx(roll)
         else:
             Rd = np.eye(3)
         Jb = pin.getFrameJacobian(model, data, self._base_frame, LWA)
@@ -955,7 +955,8 @@ class LowLevelController:
                 continue
             pts = self.foot_points(foot)
             kin = [self.point_kinematics(f, v) for f in pts]
-            center = np.mean([k[0] for k in kin], axis=0)
+            inv = 1.0 / len(kin)
+            center = sum(k[0] for k in kin) * inv
             if self._swing_foot != foot:
                 self._swing_foot = foot
                 self._swing_t0 = t if plan.liftoff_time is None else plan.liftoff_time
@@ -964,9 +965,9 @@ class LowLevelController:
             apex = plan.swing_height if plan.swing_height is not None else cfg.swing_height
             pd, vdes, ades = swing_trajectory(self._swing_start, np.asarray(plan.swing_target, float),
                                               self._swing_t0, t1, t, apex, cfg.swing_down_speed)
-            J = np.mean([k[1] for k in kin], axis=0)
-            vel = np.mean([k[2] for k in kin], axis=0)
-            drift = np.mean([k[3] for k in kin], axis=0)
+            J = sum(k[1] for k in kin) * inv
+            vel = sum(k[2] for k in kin) * inv
+            drift = sum(k[3] for k in kin) * inv
             kd_s = cfg.kd_swing
             a = (ades - cfg.kp_swing * (center - pd) - kd_s * self._proj(J, vel - vdes, kd_s, len(tasks))
                  - drift)
