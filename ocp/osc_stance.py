@@ -8,6 +8,7 @@
   over the middle of the support polygon.
 * :class:`SteppingController`: stepping in place without MPC: the FSM, a capture-point (Raibert-style)
   foothold rule for the swing foot, a CoM-height PD for the stance force plan.
+* :func:`plan_from_mpc`: the :class:`~ocp.osc.LowLevelPlan` at time t from an ``ocp.mpc.MpcSolution``.
 """
 
 from __future__ import annotations
@@ -257,3 +258,32 @@ class SteppingController:
             self.last_target = target
         self.last_plan = plan
         return ctrl.update(t, q, v, plan, terms_ready=True)
+
+
+def plan_from_mpc(solution, t_solve: float, t: float, stance: str, liftoff_time: float | None = None,
+                  com_height: float | None = None, base_yaw: float | None = None) -> LowLevelPlan:
+    """:class:`LowLevelPlan` at time ``t`` (s) from an ``ocp.mpc.MpcSolution`` solved at ``t_solve`` (s).
+
+    The input of the interval containing ``t - t_solve`` is used (zero-order hold of ``u``, as the MPC
+    assumes): force ``u[:3]`` (N, world), moment ``(0, u[3], u[4])`` (N·m, world y and z, tracked rows
+    ``moment_axes=(1, 2)``). The swing foot goes to ``solution.swing_target`` at ``t_solve +
+    solution.touchdown_time``. Pelvis orientation and CoM height/velocity come from the first planned knot
+    after ``t`` (``com_height``/``base_yaw`` override them). ``stance`` is the FSM's mode (``"double"`` drops
+    the force plan).
+    """
+    dt = max(t - t_solve, 0.0)
+    knots = np.asarray(solution.knot_times, float)
+    k = int(min(np.searchsorted(knots, dt, side="left"), len(knots) - 1))
+    u = np.asarray(solution.u, float)[k]
+    x = np.asarray(solution.x, float)[k]
+    rpy = x[3:6].copy()
+    if base_yaw is not None:
+        rpy[2] = base_yaw
+    common = dict(pelvis_rpy=rpy, com_height=float(x[2]) if com_height is None else com_height,
+                  com_velocity=x[6:9].copy())
+    if stance == "double":
+        return make_plan(stance="double", com_xy=x[:2].copy(), **common)
+    return make_plan(stance=stance, force=u[:3].copy(), moment=np.array([0.0, u[3], u[4]]),
+                     moment_axes=(1, 2),
+                     swing_target=np.asarray(solution.swing_target, float).copy(), liftoff_time=liftoff_time,
+                     touchdown_time=t_solve + float(solution.touchdown_time), **common)

@@ -62,3 +62,32 @@ def test_bad_schedule_rejected():
         StepSchedule(first_stance="middle")
     with pytest.raises(ValueError):
         FsmConfig(min_swing_fraction=1.5)
+
+
+def test_zero_double_support_switches_straight_to_the_other_foot():
+    sch = StepSchedule(single_support=0.3, double_support=0.0, start_time=0.1)
+    fsm = StanceFSM(sch, FsmConfig(use_contact=False))
+    modes = dict(_run(fsm, 0.8, lambda t, s: 0.0))
+    assert modes[0.3995] == "left" and modes[0.4] == "right" and modes[0.7] == "left"
+    assert "double" not in {m for t, m in modes.items() if t >= 0.1}
+
+
+def test_plan_from_mpc_holds_the_interval_input():
+    import numpy as np
+
+    from ocp.osc_stance import plan_from_mpc
+
+    class Sol:  # the fields of ocp.mpc.MpcSolution used
+        knot_times = np.array([0.05, 0.1, 0.15])
+        u = np.array([[1.0, 2.0, 300.0, 4.0, 5.0], [6.0, 7.0, 310.0, 9.0, 10.0], [0, 0, 320.0, 0, 0]])
+        x = np.tile(np.arange(12.0), (3, 1))
+        swing_target = np.array([0.1, -0.1, 0.0])
+        touchdown_time = 0.12
+
+    p = plan_from_mpc(Sol(), t_solve=1.0, t=1.07, stance="left", liftoff_time=0.9)
+    assert np.allclose(p.force, [6.0, 7.0, 310.0]) and np.allclose(p.moment, [0.0, 9.0, 10.0])
+    assert p.touchdown_time == pytest.approx(1.12) and np.allclose(p.swing_target, [0.1, -0.1, 0.0])
+    assert p.com_height == 2.0 and np.allclose(p.pelvis_rpy, [3.0, 4.0, 5.0])
+    assert plan_from_mpc(Sol(), 1.0, 1.0, "left").force[2] == 300.0
+    assert plan_from_mpc(Sol(), 1.0, 2.0, "left").force[2] == 320.0
+    assert plan_from_mpc(Sol(), 1.0, 1.07, "double").force is None
