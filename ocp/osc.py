@@ -62,6 +62,7 @@ loops, actuated joints and limits), so it is not Cassie-specific; :func:`RobotSp
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import time
 from collections.abc import Mapping
@@ -261,7 +262,8 @@ class LowLevelPlan:
 
 @dataclass
 class OscStats:
-    """Per-run counters: ticks, fast/fallback/failed solves, torque clips, per-tick wall time (s)."""
+    """Per-run counters: ticks, QP path counts (KKT fast path, active set, Clarabel, failed), torque clips;
+    per-tick wall time (s) of the last ``max_times`` ticks (a bounded buffer, so long runs do not grow)."""
 
     ticks: int = 0
     fast: int = 0
@@ -269,7 +271,11 @@ class OscStats:
     fallback: int = 0
     failed: int = 0
     clipped: int = 0
-    times: list = field(default_factory=list)
+    max_times: int = 400_000
+    times: collections.deque = field(default_factory=collections.deque)
+
+    def __post_init__(self):
+        self.times = collections.deque(self.times, maxlen=self.max_times)
 
     def summary(self) -> dict:
         t = np.asarray(self.times) if self.times else np.zeros(1)
