@@ -1,0 +1,260 @@
+"""The closed loop: ``run_closed_loop(stack, sim, duration) -> ClosedLoopResult``, every tick recorded.
+
+Per tick (``sim.logging.TickLogger`` chunks under ``log_dir``, interrupt-safe; also kept in memory):
+
+* ``t`` (s, time of the state ``x`` the tick starts from), ``x`` (12), ``xdot`` (12, the sim's SRBD
+  derivative over the tick), ``mode`` (planned stance: +1 left, −1 right, 0 double support), ``contact``
+  (2: left, right measured contact after the step), ``r`` (3) and ``u`` (5) the estimator sample (zeros and
+  ``sample = 0`` in double support), ``foot`` (2×3 foot centres), ``force``/``cop`` (2×3 per foot);
+* ``pred_nominal``, ``pred_dense``, ``pred_sparse`` (12): one-step-ahead ẋ predictions of the nominal affine
+  model of the planned stance and of the dense/sparse residual models estimated from the samples *before*
+  this one (predict, then add: out of sample);
+* ``u_cmd`` (5) the MPC input commanded, ``xdes`` (12) the MPC plan's state now, ``xref`` (12) the
+  reference (desired) state of the MPC cost now, ``swing_target`` (3),
+  ``mpc_solved`` (a solve happened this tick), ``mpc_ok``, ``mpc_solve_time`` (s), ``tau`` (10) applied,
+  ``clipped`` (torques clipped by the sim).
+
+Also: the sim's contact events, the FSM's switch events, touchdowns with their targets, fall time and
+reason, and the wall time per component (sim, OSC, MPC, estimator, perception, logging) with the real-time
+factor, for the benchmark.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from srbd.stack import MODE_CODE, ControllerStack, Observation, StackConfig
+
+# The best stepping the stack achieves so far (StackConfig overrides): the OSC tracks the MPC's stance force
+# (instead of the report's fixed τ = −Jᵀf) and the MPC's planned CoM along the heading. Used by the
+# experiments that need a run with steps (Figs. 3, 4, 6); the report's nominal configuration is StackConfig().
+BEST_STACK = "stance_force=track,com_tracking=true"
+
+FIELDS = ("t", "x", "xdot", "mode", "contact", "sample", "r", "u", "foot", "force", "cop", "pred_nominal",
+          "pred_dense", "pred_sparse", "u_cmd", "xdes", "xref", "swing_target", "mpc_solved", "mpc_ok",
+          "mpc_solve_time", "tau", "clipped")
+
+
+@dataclass
+class ClosedLoopResult:
+    """Recorded run: ``log`` (field -> (ticks, ...) array), events, falls, per-component timings."""
+
+    log: dict
+    duration_s: float
+    fell: bool
+    fall_time: float | None
+    fall_reason: str
+    steps: int
+    fsm_events: list
+    contact_events: list
+    touchdowns: list
+    timings: dict
+    wall_time_s: float
+    mpc_solves: int
+    mpc_failures: int
+    osc_stats: dict
+    log_dir: str | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.duration_s / self.wall_time_s if self.wall_time_s > 0 else float("nan")
+
+    def touchdown_times(self) -> np.ndarray:
+        """Times (s) of the FSM's touchdown switches (contact-detected or scheduled)."""
+        return np.array([e[0] for e in self.fsm_events if e[1] != "liftoff"], dtype=float)
+
+    def impact_times(self) -> np.ndarray:
+        """Times (s) a foot's measured contact began after the MPC took over (the sim's touchdown events)."""
+        return np.array([e.time for e in self.contact_events if e.kind == "touchdown"], dtype=float)
+
+    def summary(self) -> dict:
+        """JSON-able scalars: fell, duration, steps, MPC solves/failures, timing shares, real-time factor."""
+        total = sum(self.timings.values())
+        return {
+            "fell": self.fell, "duration_s": self.duration_s, "time_to_fall_s": self.fall_time,
+            "fall_reason": self.fall_reason, "steps": self.steps, "mpc_solves": self.mpc_solves,
+            "mpc_failures": self.mpc_failures,
+            "timing_s": dict(self.timings),
+            "timing_share": {k: v / total for k, v in self.timings.items()} if total > 0 else {},
+            "wall_time_s": self.wall_time_s, "real_time_factor": self.real_time_factor,
+            "osc": self.osc_stats,
+        }
+
+
+def make_sim(config, terrain=None, cassie=None):
+    """A ``sim.CassieSim`` for a stack config (same dt), reset on the terrain."""
+    from sim.cassie_sim import CassieSim
+
+    sim = CassieSim(terrain=terrain, dt=config.dt, cassie=cassie)
+    sim.reset()
+    return sim
+
+
+def run_closed_loop(stack: ControllerStack, sim, duration: float, log_dir: Path | str | None = None,
+                    progress: bool = False, desc: str = "closed loop", stop_on_fall: bool = True,
+                    on_tick: Callable | None = None, push: tuple[float, np.ndarray, float] | None = None,
+                    ) -> ClosedLoopResult:
+    """Run ``stack`` on ``sim`` (already reset) for ``duration`` s of sim time; record every tick.
+
+    ``log_dir``: write the per-tick record there as ``TickLogger`` chunks (interrupt-safe). ``on_tick(sim)``
+    is called after every step (e.g. a GIF recorder). ``push``: ``(time s, force (3,) N, duration s)``
+    applied to the pelvis once. Stops at a fall when ``stop_on_fall``.
+    """
+    from sim.logging import TickLogger
+
+    if not duration > 0:
+        raise ValueError(f"duration must be > 0 s, got {duration}")
+    if abs(sim.dt - stack.config.dt) > 1e-12:
+        raise ValueError(f"sim dt {sim.dt} differs from the stack's {stack.config.dt}")
+    stack.reset(sim)
+    logger = TickLogger(log_dir, chunk_ticks=2000) if log_dir is not None else None
+    n = int(round(duration / sim.dt))
+    buf: dict[str, list] = {k: [] for k in FIELDS}
+    timers = stack.timers
+    zeros3, zeros5, zeros12 = np.zeros(3), np.zeros(5), np.zeros(12)
+    wall0 = time.perf_counter()
+    pushed = False
+    try:
+        for tick in tqdm(range(n), disable=not progress, desc=desc, mininterval=1.0):
+            t = sim.time
+            q, v = sim.state()
+            x = sim.srbd_state()
+            obs = Observation(q, v, x, sim.contact_forces())
+            tau = stack.update(t, obs, tick, sim)
+            if push is not None and not pushed and t >= push[0]:
+                sim.apply_push(np.asarray(push[1], float), float(push[2]))
+                pushed = True
+            ts = time.perf_counter()
+            sim.step(tau)
+            timers.add("sim", time.perf_counter() - ts)
+            xdot = sim.srbd_state_derivative()
+            contacts = sim.contact_forces()
+            te = time.perf_counter()
+            sample = stack.estimator_sample(obs, contacts)
+            if sample is not None:
+                stance, xs, r, u = sample
+                preds = stack.residual.predict(stance, xs, r, u)
+                impact = stack.gait.switched and stack.config.use_contact
+                timers.add("estimator", time.perf_counter() - te)
+                stack.observe(t, stance, xs, r, u, xdot, impact=impact)
+            else:
+                r, u = zeros3, zeros5
+                preds = {"nominal": zeros12, "dense": zeros12, "sparse": zeros12}
+            tl = time.perf_counter()
+            sol = stack.mpc.solution
+            mode = stack.gait.mode
+            rec = {
+                "t": t, "x": x, "xdot": xdot, "mode": MODE_CODE[mode],
+                "contact": [float(contacts[f].in_contact) for f in ("left", "right")],
+                "sample": float(sample is not None), "r": r, "u": u,
+                "foot": [stack.foot_centre[f] for f in ("left", "right")],
+                "force": [contacts[f].force for f in ("left", "right")],
+                "cop": [contacts[f].cop for f in ("left", "right")],
+                "pred_nominal": preds["nominal"], "pred_dense": preds["dense"],
+                "pred_sparse": preds["sparse"],
+                "u_cmd": stack.mpc.input_at(t) if (sol is not None and mode != "double") else zeros5,
+                "xdes": stack.mpc.state_at(t) if (sol is not None and mode != "double") else zeros12,
+                "xref": stack.reference_state(t),
+                "swing_target": stack.swing_target if stack.swing_target is not None else zeros3,
+                "mpc_solved": float(stack.mpc.solved_now and mode != "double"),
+                "mpc_ok": float(sol.ok) if sol is not None else 0.0,
+                "mpc_solve_time": sol.solve_time if (sol is not None and stack.mpc.solved_now) else 0.0,
+                "tau": sim.applied_torques, "clipped": float(sim.last_clipped.any()),
+            }
+            stack.mpc.solved_now = False
+            for k in FIELDS:
+                buf[k].append(np.array(rec[k], dtype=float))
+            if logger is not None:
+                logger.record(**rec)
+            timers.add("logging", time.perf_counter() - tl)
+            if on_tick is not None:
+                on_tick(sim)
+            if sim.fallen and stop_on_fall:
+                break
+    finally:
+        if logger is not None:
+            logger.close()
+    wall = time.perf_counter() - wall0
+    log = {k: np.stack(v) if v else np.zeros((0,)) for k, v in buf.items()}
+    timings = {k: float(v) for k, v in timers.seconds.items()}
+    timings["other"] = max(wall - sum(timings.values()), 0.0)
+    return ClosedLoopResult(
+        log=log, duration_s=float(sim.time), fell=bool(sim.fallen), fall_time=sim.fall_time,
+        fall_reason=sim.fall_reason, steps=int(stack.gait.fsm.steps), fsm_events=list(stack.gait.fsm.events),
+        contact_events=list(sim.events), touchdowns=list(stack.touchdowns), timings=timings, wall_time_s=wall,
+        mpc_solves=stack.mpc.solves, mpc_failures=stack.mpc.failures, osc_stats=stack.osc.stats.summary(),
+        log_dir=None if log_dir is None else str(log_dir),
+    )
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Helpers shared by the experiments
+# ----------------------------------------------------------------------------------------------------------
+def stack_config(overrides: str = "", **fields) -> StackConfig:
+    """``StackConfig(**fields)`` then the comma-separated ``key=value`` ``overrides`` (a command-line string;
+    ``mpc__<field>`` sets an MPC field, values parsed with the field's type, tuples with ``;``), e.g.
+    ``"stance_force=track,com_tracking=true,mpc__knots_per_mode=10"``."""
+    import dataclasses
+    import typing
+
+    from ocp.config import MpcConfig
+    from srbd.experiments.common import _parse_value
+    from srbd.stack import StackConfig
+
+    config = StackConfig(**fields)
+    if not overrides:
+        return config
+    changes: dict = {}
+    for item in (s for s in overrides.split(",") if s.strip()):
+        if "=" not in item:
+            raise ValueError(f"stack override {item!r} is not key=value")
+        key, value = (s.strip() for s in item.split("=", 1))
+        cls, name = (MpcConfig, key[len("mpc__"):]) if key.startswith("mpc__") else (StackConfig, key)
+        types = typing.get_type_hints(cls)
+        if name not in {f.name for f in dataclasses.fields(cls)}:
+            raise ValueError(f"{cls.__name__} has no field {name!r}")
+        changes[key] = _parse_value(types[name], value.replace(";", ","))
+    return config.replace(**changes)
+
+
+def simulate(config, duration: float, terrain=None, log_dir=None, progress: bool = False,
+             desc: str = "closed loop", on_tick=None, push=None, cassie=None):
+    """Build the stack and a sim for ``config``, run the closed loop; returns ``(result, stack, sim)`` (the
+    sim still open: close it when done)."""
+    stack = ControllerStack(config, cassie=cassie)
+    sim = make_sim(config, terrain=terrain, cassie=stack.cassie)
+    result = run_closed_loop(stack, sim, duration, log_dir=log_dir, progress=progress, desc=desc,
+                             on_tick=on_tick, push=push)
+    return result, stack, sim
+
+
+def tracking_metrics(result: ClosedLoopResult, start_time: float) -> dict:
+    """RMS / max tracking errors after the MPC took over against the reference (desired) state of the MPC
+    cost: CoM position (reference path, height), pelvis roll/pitch/yaw (level), CoM velocity (the command);
+    plus MPC solve-time statistics (ms)."""
+    L = result.log
+    if len(L["t"]) == 0:
+        return {}
+    sel = (L["t"] >= start_time) & (L["mode"] != 0)
+    out: dict = {}
+    if sel.any():
+        e = L["x"][sel] - L["xref"][sel]
+        for name, cols in (("com_position", slice(0, 3)), ("orientation", slice(3, 6)),
+                           ("com_velocity", slice(6, 9))):
+            err = e[:, cols]
+            out[f"{name}_rms"] = [float(v) for v in np.sqrt(np.mean(err ** 2, axis=0))]
+            out[f"{name}_max_abs"] = [float(v) for v in np.max(np.abs(err), axis=0)]
+    solved = L["mpc_solved"] > 0
+    if solved.any():
+        st = L["mpc_solve_time"][solved] * 1e3
+        out["mpc_solve_ms_median"] = float(np.median(st))
+        out["mpc_solve_ms_p99"] = float(np.percentile(st, 99))
+        out["mpc_ok_fraction"] = float(np.mean(L["mpc_ok"][solved]))
+    return out

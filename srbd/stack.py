@@ -1,0 +1,608 @@
+"""The controller composition (DESIGN §1): gait schedule -> perception -> MPC -> OSC, estimator every tick.
+
+Parts, each with ``reset()`` and ``update(t, ...)`` taking the *sim* time ``t`` (the injected clock; nothing
+reads a wall clock except the timers that measure cost), so a run is deterministic for a configuration:
+
+* :class:`GaitScheduler`: start-up (stand in double support for ``standing_time``, then shift the CoM over
+  the first stance foot for ``weight_shift_time``: a smooth ramp over its first half, then a hold so the
+  CoM settles), then the stance FSM (``ocp.osc_stance.StanceFSM``) of
+  alternating single stance with the MPC's ``mode_duration``: touchdown from the measured normal force
+  (``use_contact``) or on the schedule only (a planned-wrong switch, Fig. 6).
+* :class:`PerceptionModule`: every ``1/perception_rate`` s a depth image -> ``perception.FootholdPlanner``;
+  the MPC's next foothold is queried (moved to the nearest steppable cell when needed, pinned in the MPC)
+  and the ground height of every planned foothold comes from the map. Off: flat ground at the stance foot.
+* :class:`MpcModule`: ``ocp.SrbdMpc`` every ``1/mpc_rate`` s and at every stance switch; the plan's input is
+  held between solves (``MpcSolution.input_at``).
+* :class:`ResidualModule`: dense and sparse ``estimation.ResidualEstimator`` fed every single-stance tick
+  with ``(x, r, u, ẋ)`` and the nominal ``(A, B, b)`` of the active (planned) stance; ``u`` is the measured
+  stance-foot contact force and its moment about the foot centre ``r`` (from the centre of pressure:
+  ``(cop − r) × f``, rows y, z; the free twisting moment is not in the sim's readout). The estimate of
+  ``residual_structure`` enters the MPC when ``residuals`` is on.
+* :class:`ControllerStack`: composes them and builds the ``ocp.osc.LowLevelPlan`` for the OSC.
+
+The closed loop (``srbd.closed_loop.run_closed_loop``) calls ``stack.update(t, obs) -> tau`` before the sim
+step and ``stack.observe(t, obs, xdot, contacts)`` after it (the estimator needs ``ẋ`` over the tick).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ocp.config import MpcConfig
+
+STRUCTURES = ("dense", "sparse")
+IMPACT_HANDLING = ("none", "downweight", "skip")
+STANCE_FORCE = ("jacobian", "track", "none")
+LINEARIZATION = ("nominal", "reference")
+MODE_CODE = {"double": 0, "left": 1, "right": -1}
+
+
+def _nominal_mpc() -> MpcConfig:
+    return MpcConfig()
+
+
+@dataclass(frozen=True)
+class StackConfig:
+    """Every setting of the controller stack (SI units), validated; saved with every result.
+
+    Command: ``speed`` (m/s, world x), ``lateral_speed`` (m/s, world y).
+    MPC: ``mpc`` (``ocp.MpcConfig``: horizon, weights, gait ``mode_duration``), ``mpc_rate`` (Hz, >= 30),
+    ``solver`` ("clarabel"/"osqp"), ``model_variant`` ("report"/"full": the SRBD whose linearization the MPC
+    uses), ``linearization`` ("nominal": the report's static standing point per stance; "reference": re-
+    linearized at every solve about the current state, stance foot and weight-supporting force, passed to
+    the MPC as an extra residual ``(A_ref − A, B_ref − B, b_ref − b)``).
+    Residuals: ``residuals`` (feed the estimate to the MPC), ``residual_structure`` ("dense"/"sparse"),
+    ``window`` (samples, at the sim rate), ``ridge`` (λ), ``impact_handling`` ("none"/"downweight"/"skip",
+    ``estimation.ResidualEstimator``), ``per_stance`` (one estimator per stance mode, the MPC gets the
+    current and the next mode's), ``residual_gain`` (scales the residual given to the MPC; 1 = as
+    estimated).
+    Perception: ``perception`` on/off, ``perception_rate`` (Hz).
+    Start-up: ``standing_time`` (s of double-support standing), ``weight_shift_time`` (s moving the CoM over
+    the first stance foot), ``shift_fraction`` (0: stay at the middle, 1: over the foot), ``first_stance``.
+    Low level: ``stance_force`` ("jacobian": the report's ``τ = −Jᵀf`` on the stance leg; "track": force
+    objective in the OSC; "none"), ``w_force``, ``com_tracking`` (the OSC also tracks the MPC's planned CoM
+    along the heading in single stance; off = the report: orientation, CoM height and swing foot only),
+    ``swing_height`` (m), ``swing_duration`` (s from lift-off to the swing trajectory's touchdown; None = the
+    mode duration), ``use_contact`` (FSM touchdown from contact forces; False = on the schedule only),
+    ``freeze_fraction`` (the swing target is held after this fraction of the swing), ``impact_invariant``
+    (the OSC's impact-invariant projection), ``control_decimation`` (OSC every k sim ticks, zero-order hold).
+    ``dt``: sim tick (s).
+    """
+
+    speed: float = 0.0
+    lateral_speed: float = 0.0
+    mpc: MpcConfig = field(default_factory=_nominal_mpc)
+    mpc_rate: float = 50.0
+    solver: str = "clarabel"
+    model_variant: str = "report"
+    linearization: str = "nominal"
+    residuals: bool = False
+    residual_structure: str = "sparse"
+    window: int = 140
+    ridge: float = 0.2
+    impact_handling: str = "none"
+    per_stance: bool = False
+    residual_gain: float = 1.0
+    perception: bool = False
+    perception_rate: float = 10.0
+    standing_time: float = 0.3
+    weight_shift_time: float = 0.8
+    shift_fraction: float = 0.7
+    first_stance: str = "left"
+    stance_force: str = "jacobian"
+    w_force: float = 1e-3
+    com_tracking: bool = False
+    swing_height: float = 0.08
+    swing_duration: float | None = None
+    use_contact: bool = True
+    freeze_fraction: float = 0.7
+    impact_invariant: bool = False
+    control_decimation: int = 1
+    dt: float = 0.0005
+
+    def __post_init__(self):
+        if not isinstance(self.mpc, MpcConfig):
+            if isinstance(self.mpc, dict):
+                object.__setattr__(self, "mpc", MpcConfig.from_dict(self.mpc))
+            else:
+                raise ValueError(f"mpc must be an ocp.MpcConfig, got {type(self.mpc).__name__}")
+        choices = {"residual_structure": STRUCTURES, "impact_handling": IMPACT_HANDLING,
+                   "stance_force": STANCE_FORCE, "linearization": LINEARIZATION,
+                   "model_variant": ("report", "full"), "solver": ("clarabel", "osqp"),
+                   "first_stance": ("left", "right")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"StackConfig.{name}={getattr(self, name)!r}; choose one of {allowed}")
+        for name in ("speed", "lateral_speed"):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f"StackConfig.{name} must be finite (m/s)")
+        if not (np.isfinite(self.mpc_rate) and self.mpc_rate >= 30.0):
+            raise ValueError(f"mpc_rate must be >= 30 Hz, got {self.mpc_rate}")
+        if not (self.dt > 0 and np.isfinite(self.dt)):
+            raise ValueError(f"dt must be > 0 s, got {self.dt}")
+        if self.mpc_rate * self.dt > 1.0:
+            raise ValueError(f"mpc_rate {self.mpc_rate} Hz is above the sim rate {1 / self.dt} Hz")
+        if isinstance(self.window, bool) or int(self.window) != self.window or self.window < 1:
+            raise ValueError(f"window must be a positive integer (samples), got {self.window!r}")
+        if not (np.isfinite(self.ridge) and self.ridge >= 0):
+            raise ValueError(f"ridge must be >= 0, got {self.ridge}")
+        if not (np.isfinite(self.residual_gain) and self.residual_gain >= 0):
+            raise ValueError(f"residual_gain must be >= 0, got {self.residual_gain}")
+        if not (self.perception_rate > 0 and np.isfinite(self.perception_rate)):
+            raise ValueError(f"perception_rate must be > 0 Hz, got {self.perception_rate}")
+        for name in ("standing_time", "weight_shift_time"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name} must be >= 0 s, got {getattr(self, name)}")
+        if not 0.0 <= self.shift_fraction <= 1.0:
+            raise ValueError(f"shift_fraction must be in [0, 1], got {self.shift_fraction}")
+        if not 0.0 <= self.freeze_fraction <= 1.0:
+            raise ValueError(f"freeze_fraction must be in [0, 1], got {self.freeze_fraction}")
+        if not (self.swing_height >= 0 and np.isfinite(self.swing_height)):
+            raise ValueError(f"swing_height must be >= 0 m, got {self.swing_height}")
+        if self.swing_duration is not None and not self.swing_duration > 0:
+            raise ValueError(f"swing_duration must be None or > 0 s, got {self.swing_duration}")
+        if int(self.control_decimation) != self.control_decimation or self.control_decimation < 1:
+            raise ValueError(f"control_decimation must be a positive integer, got {self.control_decimation}")
+        if not (self.w_force >= 0 and np.isfinite(self.w_force)):
+            raise ValueError(f"w_force must be >= 0, got {self.w_force}")
+
+    @property
+    def start_time(self) -> float:
+        """Sim time (s) at which the MPC takes over (first lift-off)."""
+        return self.standing_time + self.weight_shift_time
+
+    @property
+    def mpc_period_ticks(self) -> int:
+        return max(1, int(round(1.0 / (self.mpc_rate * self.dt))))
+
+    def replace(self, **changes: Any) -> StackConfig:
+        """A copy with fields replaced; ``mpc__<field>`` keys replace fields of the MPC config."""
+        mpc_changes = {k[len("mpc__"):]: v for k, v in changes.items() if k.startswith("mpc__")}
+        rest = {k: v for k, v in changes.items() if not k.startswith("mpc__")}
+        if mpc_changes:
+            rest["mpc"] = self.mpc.replace(**mpc_changes)
+        return dataclasses.replace(self, **rest)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["mpc"] = self.mpc.to_dict()
+        return out
+
+
+@dataclass
+class Observation:
+    """What the stack reads from the robot at one tick: Pinocchio ``q, v``, the SRBD state ``x`` (12) and the
+    per-foot contact readout (``sim.FootContact``: force, cop, in_contact) of the last step."""
+
+    q: np.ndarray
+    v: np.ndarray
+    x: np.ndarray
+    contacts: dict
+
+
+@dataclass
+class Timers:
+    """Accumulated wall time (s) per component and call counts."""
+
+    seconds: dict = field(default_factory=dict)
+    calls: dict = field(default_factory=dict)
+
+    def add(self, name: str, dt: float) -> None:
+        self.seconds[name] = self.seconds.get(name, 0.0) + dt
+        self.calls[name] = self.calls.get(name, 0) + 1
+
+
+# ----------------------------------------------------------------------------------------------------------
+class GaitScheduler:
+    """Start-up phases then the stance FSM. ``update(t, normal_forces) -> mode`` ("double"/"left"/"right")."""
+
+    def __init__(self, config: StackConfig):
+        from ocp.osc_stance import FsmConfig, StanceFSM, StepSchedule
+
+        self.config = config
+        mode_duration = config.mpc.mode_duration
+        self.schedule = StepSchedule(single_support=mode_duration, double_support=0.0,
+                                     start_time=config.start_time, first_stance=config.first_stance)
+        self._fsm_args = (StanceFSM, self.schedule, FsmConfig(use_contact=config.use_contact))
+        self.reset()
+
+    def reset(self) -> None:
+        cls, schedule, fsm_config = self._fsm_args
+        self.fsm = cls(schedule, fsm_config)
+        self.mode = "double"
+        self.switched = False
+
+    @property
+    def phase_name(self) -> str:
+        return self.mode if self.fsm.steps or self.mode != "double" else "startup"
+
+    def update(self, t: float, normal_forces: dict) -> str:
+        before = self.mode
+        self.mode = self.fsm.update(t, normal_forces)
+        self.switched = self.mode != before
+        return self.mode
+
+    def phase(self, t: float) -> float:
+        """s since the current stance started (0 in double support)."""
+        return 0.0 if self.mode == "double" else max(t - self.fsm.swing_start, 0.0)
+
+    def shift_weight(self, t: float) -> float:
+        """Start-up CoM shift fraction in [0, shift_fraction]: 0 while standing, ramps during the shift."""
+        cfg = self.config
+        if t <= cfg.standing_time or cfg.weight_shift_time == 0:
+            return 0.0 if t <= cfg.standing_time else cfg.shift_fraction
+        # ramp over the first half, then hold so the CoM settles (no lateral velocity at the hand-over)
+        s = min((t - cfg.standing_time) / (0.5 * cfg.weight_shift_time), 1.0)
+        return cfg.shift_fraction * (3 * s * s - 2 * s ** 3)
+
+
+class PerceptionModule:
+    """Depth camera -> foothold planner at ``perception_rate``; ``query``/``height`` for the MPC."""
+
+    def __init__(self, config: StackConfig):
+        self.config = config
+        self.enabled = config.perception
+        self.planner = None
+        if self.enabled:
+            from perception.planner import FootholdPlanner
+
+            self.planner = FootholdPlanner()
+        self.reset()
+
+    def reset(self) -> None:
+        self._next = 0.0
+        self.updates = 0
+        self.moved = 0
+        self.queries = 0
+        if self.planner is not None:
+            self.planner.reset()
+
+    def prime(self, center_xy, height: float) -> None:
+        """Ground under the robot at reset (the camera cannot see it): flat at ``height``."""
+        if self.planner is not None:
+            self.planner.assume_flat(center_xy, height, 0.5)
+
+    def update(self, t: float, sim, stance_foot_height: float) -> bool:
+        if self.planner is None or t + 1e-12 < self._next:
+            return False
+        frame = sim.depth_image()
+        try:
+            self.planner.update(frame.depth, frame.camera, frame.extrinsics, frame.world_from_pelvis,
+                                stance_foot_height=stance_foot_height)
+            self.updates += 1
+        except ValueError:
+            pass
+        self._next = t + 1.0 / self.config.perception_rate
+        return True
+
+    def height_fn(self, default: float):
+        if self.planner is None:
+            return None
+        planner = self.planner
+        return lambda x, y: planner.height(x, y, default=default)
+
+    def query(self, xy) -> np.ndarray | None:
+        """Steppable foothold (3,) for the nominal ``xy``, or None (perception off / no steppable cell)."""
+        if self.planner is None:
+            return None
+        self.queries += 1
+        fh = self.planner.query(np.asarray(xy, float)[:2])
+        if not fh.ok:
+            return None
+        self.moved += int(fh.moved)
+        return np.asarray(fh.xyz, float)
+
+
+class ResidualModule:
+    """Dense and sparse residual estimators (one window, or one per stance), fed every single-stance tick."""
+
+    def __init__(self, config: StackConfig, model):
+        from estimation.residual import PerStanceEstimator, ResidualEstimator
+
+        self.config = config
+        self.model = model
+        kwargs = dict(window=int(config.window), ridge=float(config.ridge),
+                      impact_handling=config.impact_handling)
+        if config.per_stance:
+            self.estimators = {s: PerStanceEstimator(structure=s, **kwargs) for s in STRUCTURES}
+        else:
+            self.estimators = {s: ResidualEstimator(structure=s, **kwargs) for s in STRUCTURES}
+        self.reset()
+
+    def reset(self) -> None:
+        for est in self.estimators.values():
+            est.reset()
+        self.samples = 0
+
+    def _get(self, structure: str, stance: str):
+        est = self.estimators[structure]
+        return est[stance] if self.config.per_stance else est
+
+    def predict(self, stance: str, x, r, u) -> dict:
+        """One-step-ahead ẋ predictions (12,) of the nominal, dense and sparse models from the samples so far
+        (out of sample: call before :meth:`update` with this sample)."""
+        A, B, b = self.model.linearize(stance)
+        z = np.concatenate([x, r])
+        out = {"nominal": A @ z + B @ u + b}
+        for s in STRUCTURES:
+            out[s] = self._get(s, stance).predict(x, r, u, A, B, b)
+        return out
+
+    def update(self, t: float, stance: str, x, r, u, xdot, impact: bool = False) -> None:
+        A, B, b = self.model.linearize(stance)
+        for s in STRUCTURES:
+            if self.config.per_stance:
+                self.estimators[s].add(stance, x, r, u, xdot, A, B, b, impact=impact)
+            else:
+                self.estimators[s].add(x, r, u, xdot, A, B, b, impact=impact)
+        self.samples += 1
+
+    def residuals_for_mpc(self, stances: tuple[str, ...]):
+        """``(Â, B̂, b̂)`` per mode (leading axis n_modes) of the configured structure, times the gain."""
+        g = self.config.residual_gain
+        est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
+        return tuple(g * np.stack([e[k] for e in est]) for k in range(3))
+
+
+class MpcModule:
+    """``ocp.SrbdMpc`` at ``mpc_rate`` and at every stance switch; holds the plan between solves."""
+
+    def __init__(self, config: StackConfig, model):
+        from ocp.mpc import SrbdMpc
+
+        self.config = config
+        self.model = model
+        self.mpc = SrbdMpc(model, config.mpc, solver=config.solver)
+        self.reset()
+
+    def reset(self) -> None:
+        self.mpc.reset()
+        self.solution = None
+        self.t_solve = -np.inf
+        self.solves = 0
+        self.failures = 0
+        self.solved_now = False
+
+    def due(self, t: float, switched: bool, tick: int) -> bool:
+        return self.solution is None or switched or tick % self.config.mpc_period_ticks == 0
+
+    def update(self, t: float, x, stance: str, phase: float, stance_foot, reference_xy, residuals,
+               ground_height, footholds):
+        velocity = (self.config.speed, self.config.lateral_speed)
+        sol = self.mpc.solve(x, phase=phase, stance=stance, stance_foot=stance_foot, velocity=velocity,
+                             residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
+                             footholds=footholds)
+        self.solution = sol
+        self.t_solve = t
+        self.solves += 1
+        self.failures += int(not sol.ok)
+        return sol
+
+    def input_at(self, t: float) -> np.ndarray:
+        return self.solution.input_at(t - self.t_solve)
+
+    def state_at(self, t: float) -> np.ndarray:
+        return self.solution.state_at(t - self.t_solve)
+
+
+# ----------------------------------------------------------------------------------------------------------
+class ControllerStack:
+    """The full controller: ``reset(sim)``, ``update(t, obs, tick, sim) -> tau``, ``observe(...)``."""
+
+    def __init__(self, config: StackConfig, cassie=None):
+        from ocp.osc import LowLevelController, OscConfig
+        from srbd.cassie import load_cassie
+        from srbd.model import SrbdModel
+        from srbd.params import SrbdParams
+
+        if not isinstance(config, StackConfig):
+            raise ValueError(f"config must be a StackConfig, got {type(config).__name__}")
+        self.config = config
+        self.cassie = load_cassie() if cassie is None else cassie
+        self.params = SrbdParams.from_cassie(self.cassie)
+        self.model = SrbdModel(self.params)  # the report's nominal model: estimator labels
+        self.mpc_model = SrbdModel(self.params, variant=config.model_variant)
+        osc_cfg = OscConfig(stance_force=config.stance_force, w_force=config.w_force,
+                            swing_height=config.swing_height, impact_invariant=config.impact_invariant,
+                            w_com_sagittal=1.0 if config.com_tracking else 0.0)
+        self.osc = LowLevelController.from_cassie(self.cassie, osc_cfg)
+        self.gait = GaitScheduler(config)
+        self.perception = PerceptionModule(config)
+        self.residual = ResidualModule(config, self.model)
+        self.mpc = MpcModule(config, self.mpc_model)
+        self.timers = Timers()
+        self.height = float(config.mpc.height if config.mpc.height is not None
+                            else self.params.com[2] - self.params.feet[:, 2].mean())
+        self.reset()
+
+    # ------------------------------------------------------------------------------------------------
+    def reset(self, sim=None) -> None:
+        """Forget everything; with ``sim``, take the start pose (home CoM, foot heights) from it."""
+        self.gait.reset()
+        self.perception.reset()
+        self.residual.reset()
+        self.mpc.reset()
+        self.timers = Timers()
+        self.tau = np.zeros(len(self.osc.tau_limit))
+        self.plan = None
+        self.home = None
+        self.swing_target = None
+        self.foot_centre = {}
+        self.last_sample = None
+        self.touchdowns: list[tuple[float, str, np.ndarray, np.ndarray]] = []
+        self._prev_mode = "double"
+        self._target_frozen = None
+        if sim is not None:
+            q, v = sim.state()
+            self.osc.set_nominal(q)
+            self.osc.compute_terms(q, v)
+            self.home = self.osc.com[:2].copy()
+            ground = float(np.mean([self.osc.foot_position(f)[2] for f in ("left", "right")]))
+            self.perception.prime(self.home, ground)
+
+    def reference_xy(self, t: float) -> np.ndarray:
+        """Desired CoM (x, y) now: the start position moving with the command from the MPC's take-over."""
+        cfg = self.config
+        tau = max(t - cfg.start_time, 0.0)
+        return self.home + np.array([cfg.speed, cfg.lateral_speed]) * tau
+
+    def reference_state(self, t: float) -> np.ndarray:
+        """The MPC's desired state now (12): reference CoM xy, stance-foot height + CoM height, level
+        attitude, the commanded velocity, zero angular velocity (double support: the middle of the feet)."""
+        cfg = self.config
+        xr = np.zeros(12)
+        if self.home is None or not self.foot_centre:
+            return xr
+        mode = self.gait.mode
+        z = self.foot_centre[mode][2] if mode != "double" else 0.5 * (
+            self.foot_centre["left"][2] + self.foot_centre["right"][2])
+        xr[:2] = self.reference_xy(t)
+        xr[2] = z + self.height
+        if t >= cfg.start_time:
+            xr[6:8] = (cfg.speed, cfg.lateral_speed)
+        return xr
+
+    def _reference_residual(self, stances, x, r0):
+        """Extra residual moving the MPC's linearization from the static point to the current state."""
+        out_a, out_b, out_c = [], [], []
+        for i, s in enumerate(stances):
+            a0, b0, c0 = self.mpc_model.linearize(s)
+            xr = np.array(x, float)
+            if i == 0:
+                r = np.asarray(r0, float)
+            else:
+                r = xr[:3] + (self.params.feet[1 if s == "right" else 0] - self.params.com)
+                r[2] = r0[2]
+            xr[3:5] = 0.0  # level reference attitude (roll, pitch), current yaw and rates
+            from srbd.params import weight_supporting_force
+
+            f = weight_supporting_force(self.params.mass, xr[:3], r, self.params.gravity)
+            u = np.concatenate([f, [0.0, 0.0]])
+            a, b, c = self.mpc_model.linearize_at(xr, r, u)
+            out_a.append(a - a0)
+            out_b.append(b - b0)
+            out_c.append(c - c0)
+        return np.stack(out_a), np.stack(out_b), np.stack(out_c)
+
+    def update(self, t: float, obs: Observation, tick: int, sim=None) -> np.ndarray:
+        """One control tick at sim time ``t``: returns the joint torques (10,)."""
+        cfg = self.config
+        timers = self.timers
+        if tick % cfg.control_decimation != 0 and self.plan is not None:
+            return self.tau
+        t0 = time.perf_counter()
+        osc = self.osc
+        osc.compute_terms(obs.q, obs.v)
+        if self.home is None:
+            self.home = osc.com[:2].copy()
+        forces = {f: float(c.force[2]) for f, c in obs.contacts.items()}
+        mode = self.gait.update(t, forces)
+        for f in ("left", "right"):
+            self.foot_centre[f] = osc.foot_position(f)
+        if self._prev_mode != "double" and mode != self._prev_mode and self.swing_target is not None:
+            landed = "right" if self._prev_mode == "left" else "left"
+            self.touchdowns.append((t, landed, self.foot_centre[landed].copy(), self.swing_target.copy()))
+        if mode != self._prev_mode:
+            self._target_frozen = None
+        self._prev_mode = mode
+        R, _ = osc.base_pose()
+        yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+        timers.add("gait", time.perf_counter() - t0)
+
+        if mode == "double":
+            mid = 0.5 * (self.foot_centre["left"] + self.foot_centre["right"])
+            first = self.foot_centre[cfg.first_stance]
+            w = self.gait.shift_weight(t)
+            from ocp.osc import make_plan
+
+            com_z = float(mid[2] + self.height)
+            plan = make_plan(stance="double", com_height=com_z, pelvis_rpy=[0.0, 0.0, 0.0],
+                             com_xy=(mid + w * (first - mid))[:2])
+        else:
+            plan = self._single_stance_plan(t, obs, mode, tick, sim, yaw)
+        self.plan = plan
+        t1 = time.perf_counter()
+        self.tau = osc.update(t, obs.q, obs.v, plan, terms_ready=True)
+        timers.add("osc", time.perf_counter() - t1)
+        return self.tau
+
+    def _single_stance_plan(self, t, obs, mode, tick, sim, yaw):
+        from ocp.osc import make_plan
+
+        cfg = self.config
+        timers = self.timers
+        stance_foot = self.foot_centre[mode].copy()
+        # perception
+        tp = time.perf_counter()
+        if sim is not None and self.perception.update(t, sim, float(stance_foot[2])):
+            timers.add("perception", time.perf_counter() - tp)
+        # MPC
+        self.mpc.solved_now = False
+        if self.mpc.due(t, self.gait.switched, tick):
+            tm = time.perf_counter()
+            phase = self.gait.phase(t)
+            stances = self.mpc.mpc.gait.plan(phase, mode).stances
+            residuals = None
+            if cfg.residuals:
+                te = time.perf_counter()
+                residuals = self.residual.residuals_for_mpc(stances)
+                timers.add("estimator", time.perf_counter() - te)
+            if cfg.linearization == "reference":
+                ref = self._reference_residual(stances, obs.x, stance_foot)
+                residuals = ref if residuals is None else tuple(a + b for a, b in zip(residuals, ref))
+            footholds = None
+            ground = None
+            if self.perception.enabled:
+                ground = self.perception.height_fn(float(stance_foot[2]))
+                prev = self.mpc.solution
+                if prev is not None and prev.stances[0] == mode:
+                    fh = self.perception.query(prev.swing_target[:2])
+                    if fh is not None:
+                        footholds = fh[None, :]
+            self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals, ground,
+                            footholds)
+            self.mpc.solved_now = True
+            timers.add("mpc", time.perf_counter() - tm)
+        sol = self.mpc.solution
+        u = self.mpc.input_at(t)
+        swing_phase = (t - self.gait.fsm.swing_start) / cfg.mpc.mode_duration
+        target = np.array(sol.swing_target, float)
+        if self._target_frozen is not None and swing_phase > cfg.freeze_fraction:
+            target = self._target_frozen
+        self._target_frozen = target
+        self.swing_target = target
+        touchdown = self.gait.fsm.planned_touchdown if cfg.swing_duration is None \
+            else self.gait.fsm.swing_start + cfg.swing_duration
+        xdes = self.mpc.state_at(t)
+        return make_plan(stance=mode, force=u[:3], moment=np.array([0.0, u[3], u[4]]),
+                         swing_target=target, liftoff_time=self.gait.fsm.swing_start,
+                         touchdown_time=touchdown, swing_height=cfg.swing_height,
+                         com_height=float(stance_foot[2] + self.height), pelvis_rpy=[0.0, 0.0, 0.0],
+                         com_xy=xdes[:2] if cfg.com_tracking else None,
+                         com_velocity=xdes[6:9] if cfg.com_tracking else None)
+
+    # ------------------------------------------------------------------------------------------------
+    def estimator_sample(self, obs: Observation, contacts_after: dict):
+        """``(stance, x, r, u)`` of the sample pairing with the tick just stepped, or None in double support.
+
+        ``x``: the state before the step, ``r``: the planned stance foot's centre before the step, ``u``: that
+        foot's contact force over the step and its moment about ``r`` (rows y, z of ``(cop − r) × f``)."""
+        mode = self.gait.mode
+        if mode == "double":
+            return None
+        r = self.foot_centre[mode]
+        c = contacts_after[mode]
+        f = np.asarray(c.force, float)
+        m = np.cross(np.asarray(c.cop, float) - r, f) if c.in_contact else np.zeros(3)
+        return mode, obs.x, r.copy(), np.concatenate([f, m[1:3]])
+
+    def observe(self, t: float, stance: str, x, r, u, xdot, impact: bool = False) -> None:
+        """Feed the estimators (after the step, with ẋ over it)."""
+        t0 = time.perf_counter()
+        self.residual.update(t, stance, x, r, u, xdot, impact=impact)
+        self.timers.add("estimator", time.perf_counter() - t0)
