@@ -244,3 +244,18 @@ def test_impact_invariant_projection_removes_impact_directions():
     # outside the window nothing is projected
     ctrl.update(0.2, q, v, plan)
     assert ctrl._impact_B is None
+
+
+def test_jacobian_mode_fixes_the_stance_leg_torques():
+    spec, q, v = _toy(5)
+    ctrl = LowLevelController(spec, OscConfig(stance_force="jacobian", fallback=False))
+    f = np.array([5.0, -3.0, 200.0])
+    plan = make_plan(stance="left", force=f, moment=np.zeros(3), com_height=0.5,
+                     swing_target=[0.0, 0.1, 0.1], touchdown_time=0.3)
+    ctrl.update(0.0, q, v, plan)
+    idx, tau_j = ctrl.stance_torques("left", f, np.zeros(3))
+    assert len(idx) > 0
+    assert np.allclose(ctrl.last.tau[idx], tau_j, atol=1e-8)
+    # the other joints are free: they differ from the jacobian map's zero
+    other = np.setdiff1d(np.arange(len(ctrl.act_v)), idx)
+    assert np.max(np.abs(ctrl.last.tau[other])) > 1e-3
