@@ -108,7 +108,8 @@ def test_spec_errors_are_clear(tmp_path):
 
 
 def test_shipped_specs_parse_and_match_their_experiment():
-    counts = {"residual_accuracy_grid": 4 * 3, "walk_terrain_push": 10 * 5, "calibration_noise_mc": 4 * 3}
+    counts = {"residual_accuracy_grid": 4 * 3, "walk_terrain_push": 10 * 5, "calibration_noise_mc": 4 * 3,
+              "stand_push": 6 * 2}
     assert {p.stem for p in sweep.SPECS_DIR.glob("*.yaml")} == set(counts)
     for name, n_points in counts.items():
         spec = sweep.load_spec(name)
