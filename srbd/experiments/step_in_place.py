@@ -36,6 +36,7 @@ class Config:
     use_contact: bool = True
     swing_duration: float | None = None
     velocity: tuple[float, float] = (0.0, 0.0)
+    home_gain: float = 1.0
     impact_invariant: bool = False
     dt: float = 0.0005
     control_decimation: int = 1
@@ -73,7 +74,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         ctrl, schedule,
         SteppingConfig(com_height=float(ctrl.com[2]), step_width=config.step_width,
                        swing_height=config.swing_height, swing_duration=config.swing_duration,
-                       velocity=tuple(config.velocity)),
+                       velocity=tuple(config.velocity), home_gain=config.home_gain),
         FsmConfig(use_contact=config.use_contact))
     n = int(round(config.duration / config.dt))
     log = {k: [] for k in ("t", "com_x", "com_y", "com_z", "z", "fz_l", "fz_r", "mode", "tau_ratio", "tick")}
