@@ -48,6 +48,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         os._exit(3)
     if config.fail_at is not None and config.x == config.fail_at:
         raise ValueError(f"demo failure at x={config.x}")
+    cpu0 = time.process_time()
     time.sleep(config.sleep)
     rng = np.random.default_rng(seed)
     noise = float(rng.normal())
@@ -61,7 +62,8 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
             fh.write(f"{config.x} {config.label} {seed} {os.getpid()} {time.time()}\n")
     return {"value": config.x ** 2 + 0.1 * noise, "fell": bool(noise > 1.0), "nested": {"half": config.x / 2},
             "series": [1.0, 2.0], "checksum": checksum, "pid": os.getpid(),
-            "omp_threads": os.environ.get("OMP_NUM_THREADS", "unset")}
+            "omp_threads": os.environ.get("OMP_NUM_THREADS", "unset"),
+            "cpu_time_s": time.process_time() - cpu0}
 
 
 def main(argv=None):
