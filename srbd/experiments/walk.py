@@ -1,0 +1,177 @@
+"""Walking with the full stack (MPC + residuals + perception + OSC) on a terrain: the main job.
+
+``--terrain`` flat / steps / potholes / random_blocks (``blocks``), ``--terrain-seed`` for the random ones,
+``--speed`` (m/s along +x), ``--duration`` (s), ``--residuals`` (feed the online residual estimate to the
+MPC), ``--perception`` (depth camera -> foothold planner -> MPC footholds and ground heights), an optional
+lateral push (``--push-force`` N for ``--push-duration`` s at ``--push-time`` s), ``--stack "key=value,..."``
+for any other ``StackConfig`` field (default ``BEST_STACK``). Writes ``walk.png`` (path, footholds, speed,
+height), ``walk.gif`` (chase camera) and the per-tick log. Metrics: ``fell``, ``duration_s``, ``steps``,
+``distance_m``, ``mean_speed`` (after the take-over), ``commanded_speed``, foothold errors, footholds on
+steppable cells (perception's map) and on flat ground (terrain truth), timing shares, real-time factor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from srbd.experiments.common import experiment_main
+
+TERRAINS = ("flat", "steps", "potholes", "random_blocks", "blocks")
+
+
+@dataclass(frozen=True)
+class Config:
+    terrain: str = "flat"
+    terrain_seed: int = 0
+    speed: float = 0.5
+    duration: float = 30.0
+    residuals: bool = True
+    perception: bool = True
+    push_force: float = 0.0
+    push_time: float = 5.0
+    push_duration: float = 0.1
+    gif: bool = True
+    gif_fps: float = 10.0
+    stack: str | None = None
+
+    @classmethod
+    def quick(cls) -> Config:
+        return cls(duration=2.5, gif_fps=4.0)
+
+    def __post_init__(self):
+        if self.terrain not in TERRAINS:
+            raise ValueError(f"terrain must be one of {TERRAINS}, got {self.terrain!r}")
+        if not self.duration > 0 or not self.gif_fps > 0 or self.push_duration < 0:
+            raise ValueError("need duration > 0, gif_fps > 0, push_duration >= 0")
+
+
+def make_terrain(name: str, seed: int):
+    from sim.terrain import Terrain
+
+    if name == "flat":
+        return Terrain.flat()
+    if name == "steps":
+        return Terrain.steps()
+    if name == "potholes":
+        return Terrain.potholes(seed=seed)
+    return Terrain.random_blocks(seed=seed)
+
+
+def flat_under_foot(terrain, xy, half_length: float = 0.09, half_width: float = 0.02) -> bool:
+    """The terrain is level (within 5 mm) under a foot centred at ``xy`` (ground truth)."""
+    xs = np.array([-half_length, 0.0, half_length])
+    ys = np.array([-half_width, 0.0, half_width])
+    X, Y = np.meshgrid(xy[0] + xs, xy[1] + ys)
+    h = terrain.height(X, Y)
+    return bool(np.ptp(h) < 0.005)
+
+
+def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
+    import matplotlib.pyplot as plt
+
+    from sim.video import GifRecorder
+    from srbd.closed_loop import BEST_STACK, simulate, stack_config, tracking_metrics
+
+    np.random.default_rng(seed)
+    out = Path(out)
+    overrides = BEST_STACK if config.stack is None else config.stack
+    scfg = stack_config(overrides, speed=config.speed, residuals=config.residuals,
+                        perception=config.perception)
+    terrain = make_terrain(config.terrain, config.terrain_seed)
+    recorder = {}
+
+    def on_tick(sim):
+        if config.gif:
+            if "rec" not in recorder:
+                recorder["rec"] = GifRecorder(sim, fps=config.gif_fps, width=240, height=180)
+            recorder["rec"].capture()
+
+    push = None
+    if config.push_force > 0 and config.push_duration > 0:
+        push = (config.push_time, np.array([0.0, config.push_force, 0.0]), config.push_duration)
+    result, stack, sim = simulate(scfg, config.duration, terrain=terrain, log_dir=out / "log",
+                                  progress=progress, desc=f"walk {config.terrain}", on_tick=on_tick,
+                                  push=push)
+    if config.gif and "rec" in recorder and recorder["rec"].frames:
+        recorder["rec"].save(out / "walk.gif")
+    planner = stack.perception.planner
+    sim.close()
+    L = result.log
+    t = L["t"]
+    t_start = scfg.start_time
+    after = t >= t_start
+    end_t = result.fall_time if result.fell else result.duration_s
+    walked = max(end_t - t_start, 0.0)
+    x_start = L["x"][np.argmax(after), 0] if after.any() else L["x"][0, 0]
+    distance = float(L["x"][-1, 0] - x_start) if after.any() else 0.0
+    tds = result.touchdowns
+    fh_err = [float(np.linalg.norm((pos - tgt)[:2])) for _, _, pos, tgt in tds]
+    flat_ok = [flat_under_foot(terrain, pos[:2]) for _, _, pos, _ in tds]
+    steppable = None
+    if planner is not None and tds:
+        steppable = float(np.mean(planner.is_steppable(np.array([pos[:2] for _, _, pos, _ in tds]))))
+    summary = result.summary()
+    mean_speed = distance / walked if walked > 0 else 0.0
+
+    fig, ax = plt.subplots(2, 2, figsize=(12, 7))
+    ax[0, 0].plot(L["x"][:, 0], L["x"][:, 1], lw=0.8, label="CoM")
+    for _, foot, pos, tgt in tds:
+        ax[0, 0].plot(pos[0], pos[1], "o", color="C1" if foot == "left" else "C2", ms=3)
+        ax[0, 0].plot(tgt[0], tgt[1], "x", color="k", ms=3)
+    if len(terrain.boxes):
+        for b in terrain.boxes:
+            if b[4] != 0.0 and abs(b[0]) < 30:
+                ax[0, 0].add_patch(plt.Rectangle((b[0], b[2]), b[1] - b[0], b[3] - b[2], alpha=0.15,
+                                                 color="brown"))
+    ax[0, 0].set(title="CoM path, touchdowns (o), targets (x)", xlabel="x (m)", ylabel="y (m)")
+    ax[0, 0].set_aspect("equal", adjustable="datalim")
+    ax[0, 1].plot(t, L["x"][:, 6], lw=0.6, label="v_x")
+    ax[0, 1].axhline(config.speed, color="k", ls="--", lw=0.8, label="command")
+    ax[0, 1].plot(t, L["x"][:, 7], lw=0.6, label="v_y")
+    ax[0, 1].set(title="CoM velocity (m/s)", xlabel="t (s)")
+    ax[0, 1].legend(fontsize=7)
+    ax[1, 0].plot(t, L["x"][:, 2], label="CoM z")
+    ax[1, 0].plot(t, L["xref"][:, 2], "--", lw=0.8, label="desired")
+    ax[1, 0].set(title="CoM height (m)", xlabel="t (s)")
+    ax[1, 0].legend(fontsize=7)
+    for k, name in enumerate(("roll", "pitch", "yaw")):
+        ax[1, 1].plot(t, L["x"][:, 3 + k], lw=0.6, label=name)
+    ax[1, 1].set(title="pelvis orientation (rad)", xlabel="t (s)")
+    ax[1, 1].legend(fontsize=7)
+    fig.suptitle(f"walk on {terrain.name}: v_cmd={config.speed}, residuals={config.residuals}, "
+                 f"perception={config.perception}: {result.steps} steps, {distance:.2f} m, "
+                 f"fell={result.fell}")
+    fig.tight_layout()
+    fig.savefig(out / "walk.png", dpi=110)
+    plt.close(fig)
+    return {
+        "fell": result.fell, "fall_reason": result.fall_reason, "time_to_fall_s": result.fall_time,
+        "duration_s": result.duration_s, "time_walked_s": walked, "steps": result.steps,
+        "distance_m": distance, "mean_speed": mean_speed, "commanded_speed": config.speed,
+        "speed_error": mean_speed - config.speed,
+        "lateral_drift_m": float(L["x"][-1, 1] - L["x"][0, 1]),
+        "touchdown_kinds": {k: sum(1 for e in result.fsm_events if e[1] == k)
+                            for k in ("touchdown", "early", "late", "forced", "scheduled")},
+        "foothold_error_median_m": float(np.median(fh_err)) if fh_err else None,
+        "foothold_error_max_m": float(np.max(fh_err)) if fh_err else None,
+        "footholds_on_flat_fraction": float(np.mean(flat_ok)) if flat_ok else None,
+        "footholds_steppable_fraction": steppable,
+        "perception_updates": stack.perception.updates, "footholds_moved": stack.perception.moved,
+        **tracking_metrics(result, t_start),
+        "mpc_solves": result.mpc_solves, "mpc_failures": result.mpc_failures,
+        "timing_share": summary["timing_share"], "timing_s": summary["timing_s"],
+        "real_time_factor": summary["real_time_factor"], "terrain": terrain.name,
+        "push": None if push is None else {"time": push[0], "force": push[1].tolist(), "duration": push[2]},
+        "stack_overrides": overrides, "stack_config": scfg.to_dict(),
+    }
+
+
+def main(argv=None):
+    return experiment_main("walk", Config, run, argv, doc=__doc__)
+
+
+if __name__ == "__main__":
+    main()

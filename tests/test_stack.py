@@ -1,0 +1,124 @@
+"""Controller stack and closed loop (srbd.stack, srbd.closed_loop) on the PyBullet Cassie.
+
+Oracles: the report's closed-form linearization (eq 5) for the recorded nominal predictions and labels, the
+raw per-foot contact readout for the recorded estimator inputs, a batch ridge regression (numpy) on the
+preceding samples for the recorded out-of-sample residual predictions, and a second identical run for
+determinism.
+"""
+
+import numpy as np
+import pytest
+
+from srbd.closed_loop import BEST_STACK, run_closed_loop, simulate, stack_config
+from srbd.stack import ControllerStack, StackConfig
+
+DURATION = 1.3  # take-over at 1.1 s: 0.2 s of MPC single stance
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    cfg = stack_config(BEST_STACK, speed=0.3)
+    result, stack, sim = simulate(cfg, DURATION)
+    sim.close()
+    return result, stack
+
+
+def _skew(v):
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def _closed_form(params, stance):
+    """Report eq 5: A (12x15), B (12x5), b (12) about p*, r*_s, f*_s."""
+    s = 0 if stance == "left" else 1
+    m, inv = params.mass, np.linalg.inv(params.inertia)
+    p, r, f = params.com, params.feet[s], params.force[s]
+    A = np.zeros((12, 15))
+    A[0:3, 6:9] = np.eye(3)
+    A[3:6, 9:12] = np.eye(3)
+    A[9:12, 0:3] = inv @ _skew(f)
+    A[9:12, 12:15] = -inv @ _skew(f)
+    B = np.zeros((12, 5))
+    B[6:9, 0:3] = np.eye(3) / m
+    B[9:12, 0:3] = inv @ _skew(r - p)
+    B[9:12, 3:5] = inv @ np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    b = np.zeros(12)
+    b[6:9] = -params.gravity
+    b[9:12] = -inv @ np.cross(r - p, f)
+    return A, B, b
+
+
+def test_stack_config_validation():
+    with pytest.raises(ValueError, match="mpc_rate"):
+        StackConfig(mpc_rate=10.0)
+    with pytest.raises(ValueError, match="residual_structure"):
+        StackConfig(residual_structure="diagonal")
+    with pytest.raises(ValueError, match="window"):
+        StackConfig(window=0)
+    with pytest.raises(ValueError, match="no field"):
+        stack_config("not_a_field=1")
+    cfg = stack_config("stance_force=track,com_tracking=true,mpc__knots_per_mode=4,ridge=0.5")
+    assert cfg.stance_force == "track" and cfg.com_tracking and cfg.ridge == 0.5
+    assert cfg.mpc.knots_per_mode == 4
+    assert cfg.to_dict()["mpc"]["knots_per_mode"] == 4
+    assert StackConfig().start_time == pytest.approx(1.1)
+
+
+def test_run_reaches_mpc_and_records(short_run):
+    result, _ = short_run
+    L = result.log
+    n = len(L["t"])
+    assert n == int(round(DURATION / 0.0005))
+    assert not result.fell
+    assert L["mpc_solved"].sum() >= 0.2 * 50 * 0.9  # MPC at >= 45 Hz over the 0.2 s of single stance
+    assert (L["mode"][L["t"] >= 1.1] != 0).all() and (L["mode"][L["t"] < 1.1] == 0).all()
+    # per-component timings present; the sim share is measured
+    assert {"sim", "osc", "mpc", "estimator"} <= set(result.timings)
+    assert result.summary()["real_time_factor"] > 0
+
+
+def test_recorded_inputs_and_labels_match_independent_recomputation(short_run):
+    result, stack = short_run
+    L = result.log
+    sel = np.flatnonzero(L["sample"] > 0)
+    assert len(sel) > 300
+    for k in sel[::37]:
+        stance = "left" if L["mode"][k] > 0 else "right"
+        i = 0 if stance == "left" else 1
+        r = L["foot"][k, i]
+        f = L["force"][k, i]
+        moment = np.cross(L["cop"][k, i] - r, f) if L["contact"][k, i] > 0 else np.zeros(3)
+        np.testing.assert_allclose(L["r"][k], r)
+        np.testing.assert_allclose(L["u"][k], np.concatenate([f, moment[1:3]]), atol=1e-9)
+        A, B, b = _closed_form(stack.params, stance)
+        pred = A @ np.concatenate([L["x"][k], L["r"][k]]) + B @ L["u"][k] + b
+        np.testing.assert_allclose(L["pred_nominal"][k], pred, rtol=1e-9, atol=1e-8)
+    # xdot pairs with the state before the step: the CoM velocity after it is the next tick's state
+    np.testing.assert_allclose(L["xdot"][:-1, 0:3], L["x"][1:, 6:9], atol=1e-12)
+
+
+def test_out_of_sample_residual_prediction_equals_batch_ridge(short_run):
+    result, stack = short_run
+    L = result.log
+    cfg = stack.config
+    sel = np.flatnonzero(L["sample"] > 0)
+    N, lam = cfg.window, cfg.ridge
+    Z = np.hstack([L["x"][sel], L["r"][sel], L["u"][sel], np.ones((len(sel), 1))])
+    Y = L["xdot"][sel] - L["pred_nominal"][sel]
+    for j in (N + 5, N + 200, len(sel) - 1):
+        Zw, Yw = Z[j - N:j], Y[j - N:j]  # the N samples before j: out of sample
+        W = np.linalg.solve(Zw.T @ Zw + lam * np.eye(21), Zw.T @ Yw).T
+        expected = L["pred_nominal"][sel[j]] + W @ Z[j]
+        np.testing.assert_allclose(L["pred_dense"][sel[j]], expected, rtol=1e-7, atol=1e-7)
+
+
+def test_same_config_same_run(short_run):
+    result, stack = short_run
+    again = ControllerStack(stack.config, cassie=stack.cassie)
+    from srbd.closed_loop import make_sim
+
+    sim = make_sim(stack.config, cassie=stack.cassie)
+    second = run_closed_loop(again, sim, DURATION)
+    sim.close()
+    for key in ("x", "u", "tau", "u_cmd", "pred_dense", "pred_sparse", "mode"):
+        np.testing.assert_array_equal(result.log[key], second.log[key], err_msg=key)
+    assert result.steps == second.steps
