@@ -332,9 +332,13 @@ class WholeBodyQp:
         # --- cost ---
         H = np.zeros((n, n))
         g = np.zeros(n)
-        for J, a, w in tasks:
-            H[iv, iv] += w * (J.T @ J)
-            g[iv] -= w * (J.T @ a)
+        if tasks:  # one product for all task rows: Σ w JᵀJ = Jᵀ diag(w) J
+            Jt = np.vstack([J for J, _, _ in tasks])
+            at = np.concatenate([a for _, a, _ in tasks])
+            wt = np.concatenate([np.full(len(a), w) for _, a, w in tasks])
+            WJ = Jt * wt[:, None]
+            H[iv, iv] = Jt.T @ WJ
+            g[iv] = -(WJ.T @ at)
         for G, b, w in force_rows:
             H[ic, ic] += w * (G.T @ G)
             g[ic] -= w * (G.T @ b)
@@ -661,6 +665,7 @@ class LowLevelController:
         self.post_q = np.array([model.joints[model.getJointId(j)].idx_q for j in posture])
         self.q_nominal: np.ndarray | None = None
         self._loops_full_rank: bool | None = None
+        self._tril = np.tril_indices(model.nv, -1)
         self._impact_B: np.ndarray | None = None
         # leg structure: velocity indices of each foot's leg and the loops that close on it
         self._foot_dofs, self._foot_loops, self._foot_act = {}, {}, {}
@@ -707,8 +712,10 @@ class LowLevelController:
         """Kinematics and dynamics at (q, v): fill ``self.data``; ``self.M`` is the symmetrized M."""
         model, data = self.model, self.data
         pin.computeAllTerms(model, data, q, v)
-        M = data.M
-        self.M = np.triu(M) + np.triu(M, 1).T
+        M = np.array(data.M)  # crba fills the upper triangle only
+        il = self._tril
+        M[il] = M.T[il]
+        self.M = M
         self.h = data.nle.copy()
         pin.centerOfMass(model, data, q, v, np.zeros(model.nv))  # also second-order kinematics with a = 0
         pin.updateFramePlacements(model, data)
