@@ -268,6 +268,16 @@ def test_seed_only_sweep_summary_and_timeout(tmp_path, monkeypatch):
     values = [demo.expected_metrics(demo.Config(x=1.5), s)["value"] for s in range(6)]
     assert [float(r["value"]) for r in rows] == pytest.approx(values, rel=1e-12)
     assert (out / "sweep_summary.png").exists() and not list(out.glob("sweep_x*.png"))
+    # constant metrics are not plotted; the spec's `metrics` restricts the plotted ones
+    plotted = {}
+    monkeypatch.setattr(sweep, "plot_summary", lambda rows, kinds, path: plotted.update(kinds))
+    sweep.aggregate(out)
+    assert {"value", "fell", "cpu_time_s"} <= set(plotted) and "nested.half" not in plotted
+    manifest = json.loads((out / "manifest.json").read_text())
+    sweep.write_json(out / "manifest.json", {**manifest, "metrics": ["value"]})
+    plotted.clear()
+    sweep.aggregate(out)
+    assert plotted == {"value": "mean"}
     # a run over its time limit is stopped and recorded as an error
     slow = sweep.expand(sweep.load_spec(_spec(tmp_path, base={"sleep": 20.0})))[0]
     t0 = time.perf_counter()

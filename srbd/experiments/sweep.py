@@ -17,6 +17,7 @@ SPEC (YAML or JSON) names an experiment that follows the convention of ``srbd.ex
     seeds: 5                          # or a list [0, 3, 7]
     pythonpath: [.]                   # optional, relative to the SPEC file: for modules outside the package
     timeout_s: 600                    # optional per-run time limit (SIGALRM in the worker; not in the key)
+    metrics: [fell, speed]            # optional: the metrics to plot (default: every scalar that varies)
 
 Every run resolves to a concrete (experiment module, Config, seed) and is keyed by a stable hash of the
 three, so a re-run of the same SPEC skips runs already done. A run is a task (a Ray task when Ray is
@@ -92,7 +93,8 @@ THREAD_ENV = {
     "NUMEXPR_NUM_THREADS": "1",
     "MPLBACKEND": "Agg",
 }
-_SPEC_KEYS = ("experiment", "name", "quick", "base", "grid", "random", "seeds", "pythonpath", "timeout_s")
+_SPEC_KEYS = ("experiment", "name", "quick", "base", "grid", "random", "seeds", "pythonpath", "timeout_s",
+              "metrics")
 
 
 # ----------------------------------------------------------------------------------------------- spec
@@ -159,6 +161,7 @@ class SweepSpec:
     pythonpath: tuple[str, ...] = ()
     name: str = ""
     timeout_s: float | None = None
+    metrics: tuple[str, ...] = ()
 
     def __post_init__(self):
         if self.timeout_s is not None and not self.timeout_s > 0:
@@ -228,6 +231,7 @@ class SweepSpec:
             pythonpath=tuple(str((root / p).resolve()) for p in paths),
             name=str(d.get("name", "")),
             timeout_s=None if d.get("timeout_s") is None else float(d["timeout_s"]),
+            metrics=tuple(str(m) for m in (d.get("metrics") or ())),
         )
 
     def points(self) -> list[dict[str, Any]]:
@@ -725,6 +729,7 @@ def run_sweep(
         "spec": dataclasses.asdict(spec) | {"quick_used": runs[0].quick if runs else spec.quick},
         "swept": list(spec.swept),
         "log_scale": {n: d.dist == "loguniform" for n, d in spec.random},
+        "metrics": list(spec.metrics),
         "runs": [{"key": r.key, "seed": r.seed, "params": dict(r.params), "module": r.module} for r in runs],
         "written": _now(),
     })
@@ -759,6 +764,13 @@ def run_sweep(
             _run_pool(tasks, workers, out, on_result)
     finally:
         bar.close()
+    wall = time.perf_counter() - t0
+    with open(out / "sweep_log.jsonl", "a") as fh:  # one line per invocation: what ran where
+        fh.write(json.dumps(to_jsonable({
+            "date": _now(), "backend": backend, "workers": workers, "address": address, "total": len(runs),
+            "skipped": skipped, "executed": counts["ok"] + counts["error"], "ok": counts["ok"],
+            "errors": counts["error"], "wall_time_s": wall, "argv": sys.argv, "host": socket.gethostname(),
+        })) + "\n")
     csv_path = aggregate(out) if aggregate_after else None
     return SweepSummary(len(runs), skipped, counts["ok"] + counts["error"], counts["ok"], counts["error"],
                         backend, time.perf_counter() - t0, csv_path)
@@ -1035,6 +1047,8 @@ def aggregate(out: Path) -> Path:
     csv_path = write_csv(out / CSV_FILE, rows)
     exclude = {"key", "seed", "status", "success", "error", "wall_time_s", *swept}
     kinds = _metric_kinds(rows, exclude)
+    if manifest.get("metrics"):
+        kinds = {k: v for k, v in kinds.items() if k in manifest["metrics"]}
     if any(r["status"] != "pending" for r in rows):
         varied = [p for p in swept if len({r[p] for r in rows}) > 1]
         for param in varied:

@@ -13,3 +13,5 @@ grid:
   push_direction: [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]
 seeds: 1
 timeout_s: 900
+metrics: [fell, height_error_max_after_push_m, lateral_excursion_m, max_torque_ratio, qp.clarabel_fallback,
+          controller_time_median_ms]
