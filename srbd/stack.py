@@ -60,7 +60,9 @@ class StackConfig:
     ``window`` (samples, at the sim rate), ``ridge`` (λ), ``impact_handling`` ("none"/"downweight"/"skip",
     ``estimation.ResidualEstimator``), ``per_stance`` (one estimator per stance mode, the MPC gets the
     current and the next mode's), ``residual_gain`` (scales the residual given to the MPC; 1 = as
-    estimated).
+    estimated), ``residual_use`` ("affine": the report, ``(Â, B̂, b̂)`` enter every knot's dynamics;
+    "offset": only the residual evaluated at the latest sample, ``Â[x;r] + B̂u + b̂``, as a constant ``b̂``
+    over the horizon — the local fit is not extrapolated along the plan).
     Perception: ``perception`` on/off, ``perception_rate`` (Hz).
     Start-up: ``standing_time`` (s of double-support standing), ``weight_shift_time`` (s moving the CoM over
     the first stance foot), ``shift_fraction`` (0: stay at the middle, 1: over the foot), ``first_stance``.
@@ -88,6 +90,7 @@ class StackConfig:
     impact_handling: str = "none"
     per_stance: bool = False
     residual_gain: float = 1.0
+    residual_use: str = "affine"
     perception: bool = False
     perception_rate: float = 10.0
     standing_time: float = 0.3
@@ -114,7 +117,7 @@ class StackConfig:
         choices = {"residual_structure": STRUCTURES, "impact_handling": IMPACT_HANDLING,
                    "stance_force": STANCE_FORCE, "linearization": LINEARIZATION,
                    "model_variant": ("report", "full"), "solver": ("clarabel", "osqp"),
-                   "first_stance": ("left", "right")}
+                   "first_stance": ("left", "right"), "residual_use": ("affine", "offset")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"StackConfig.{name}={getattr(self, name)!r}; choose one of {allowed}")
@@ -318,6 +321,7 @@ class ResidualModule:
         for est in self.estimators.values():
             est.reset()
         self.samples = 0
+        self.last_z = None
 
     def _get(self, structure: str, stance: str):
         est = self.estimators[structure]
@@ -341,11 +345,19 @@ class ResidualModule:
             else:
                 self.estimators[s].add(x, r, u, xdot, A, B, b, impact=impact)
         self.samples += 1
+        self.last_z = (stance, np.concatenate([x, r]), np.asarray(u, float).copy())
 
     def residuals_for_mpc(self, stances: tuple[str, ...]):
         """``(Â, B̂, b̂)`` per mode (leading axis n_modes) of the configured structure, times the gain."""
         g = self.config.residual_gain
         est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
+        if self.config.residual_use == "offset":
+            last = getattr(self, "last_z", None)
+            if last is None:
+                return None
+            _, z, u = last
+            offs = np.stack([a @ z + b @ u + c for a, b, c in est])
+            return (np.zeros((len(stances), 12, 15)), np.zeros((len(stances), 12, 5)), g * offs)
         return tuple(g * np.stack([e[k] for e in est]) for k in range(3))
 
 

@@ -1,0 +1,84 @@
+"""Smoke tests of the closed-loop experiments in quick mode (slow: the notebooks run them in CI already), and
+the experiment configs the sweep specs rely on."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from srbd.experiments import mode_switch_error, mpc_nominal, residual_accuracy, residual_smoothness, walk
+from srbd.experiments.common import run_experiment
+
+SPECS = Path(__file__).resolve().parents[1] / "srbd" / "experiments" / "specs"
+
+
+def test_sweep_spec_fields_exist():
+    for spec_name, module in (("residual_accuracy_grid.yaml", residual_accuracy),
+                              ("walk_terrain_push.yaml", walk)):
+        spec = yaml.safe_load((SPECS / spec_name).read_text())
+        names = {f.name for f in dataclasses.fields(module.Config)}
+        assert set(spec.get("grid", {})) <= names, spec_name
+        assert set(spec.get("base", {})) <= names, spec_name
+    assert walk.Config(terrain="random_blocks").terrain == "random_blocks"
+    with pytest.raises(ValueError):
+        walk.Config(terrain="lava")
+
+
+def _run(module, name, tmp_path):
+    record = run_experiment(name, module.run, module.Config.quick(), out=tmp_path, quick=True, progress=False)
+    assert (tmp_path / f"{name}.png").exists()
+    assert json.loads((tmp_path / f"{name}.json").read_text())["metrics"]
+    return record["metrics"]
+
+
+@pytest.mark.slow
+def test_mpc_nominal_quick(tmp_path):
+    m = _run(mpc_nominal, "mpc_nominal", tmp_path)
+    assert m["steps"] >= 1
+    assert (m["time_to_fall_s"] is None) == (not m["fell"])
+    assert (tmp_path / "log").is_dir()
+
+
+@pytest.mark.slow
+def test_residual_accuracy_quick(tmp_path):
+    m = _run(residual_accuracy, "residual_accuracy", tmp_path)
+    med = m["median_error"]
+    # the residual models predict better than the nominal one mid-stride (the report's Fig. 3)
+    assert med["dense"]["mid_stride"] < med["nominal"]["mid_stride"]
+    assert med["sparse"]["mid_stride"] < med["nominal"]["mid_stride"]
+    assert len(m["sweep"]) == 2 * 2 * 2
+    # the replayed (140, 0.2) entry reproduces the online estimator's error
+    row = next(r for r in m["sweep"]
+               if r["structure"] == "dense" and r["window"] == 140 and r["ridge"] == 0.2)
+    # (rel 1e-2: the replay's first sample has no prior estimate, NaN, and is left out of its median)
+    assert row["median_mid_stride"] == pytest.approx(med["dense"]["mid_stride"], rel=1e-2)
+
+
+@pytest.mark.slow
+def test_residual_smoothness_quick(tmp_path):
+    m = _run(residual_smoothness, "residual_smoothness", tmp_path)
+    assert m["steps_shown"] >= 1
+    for s in ("dense", "sparse"):
+        assert m["delta_B"][s]["bound"] >= m["delta_B"][s]["mid_stride"]["median"] >= 0
+
+
+@pytest.mark.slow
+def test_mode_switch_error_quick(tmp_path):
+    m = _run(mode_switch_error, "mode_switch_error", tmp_path)
+    gap = m["median_error_between_switch_and_footfall"]
+    # wrong dynamics between the early switch and the footfall: the nominal model is far off, the residual
+    # model adapts (the report's Fig. 6)
+    assert gap["nominal_wrong"] > gap["nominal_correct"]
+    assert gap["residual_wrong"] < gap["nominal_wrong"]
+    assert np.isclose(m["footfall_time_s"] - m["wrong_switch_time_s"], 0.05)
+
+
+@pytest.mark.slow
+def test_walk_quick(tmp_path):
+    m = _run(walk, "walk", tmp_path)
+    assert m["commanded_speed"] == 0.5
+    assert m["steps"] >= 1
+    assert (tmp_path / "walk.gif").exists()
