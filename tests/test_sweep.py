@@ -107,7 +107,9 @@ def test_spec_errors_are_clear(tmp_path):
         sweep.load_spec(_spec(tmp_path, grdi={"x": [1]}))
 
 
-def test_shipped_specs_parse_and_match_their_experiment():
+def test_shipped_specs_parse_and_match_their_experiment(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "stand_push").mkdir()  # e.g. an output directory named like the spec
     counts = {"residual_accuracy_grid": 4 * 3, "walk_terrain_push": 10 * 5, "calibration_noise_mc": 4 * 3,
               "stand_push": 6 * 2}
     assert {p.stem for p in sweep.SPECS_DIR.glob("*.yaml")} == set(counts)

@@ -252,7 +252,7 @@ def _freeze(value: Any) -> Any:
 def load_spec(path: str | Path) -> SweepSpec:
     """Read a SPEC file (``.yaml``/``.yml`` or ``.json``; a bare name is looked up in ``specs/``)."""
     path = Path(path)
-    if not path.exists() and not path.is_absolute():
+    if not path.is_file() and not path.is_absolute():
         for candidate in (SPECS_DIR / path, SPECS_DIR / f"{path}.yaml", SPECS_DIR / f"{path}.json"):
             if candidate.exists():
                 path = candidate
