@@ -183,6 +183,8 @@ def test_interrupted_sweep_resumes_without_repeating(tmp_path):
         assert proc.poll() is None, proc.stderr.read().decode()
         assert time.monotonic() < deadline, "sweep did not produce 2 results in time"
         time.sleep(0.02)
+    with pytest.raises(RuntimeError, match="another sweep is running"):  # one driver per output directory
+        sweep.run_sweep(sweep.load_spec(path), out, workers=1, backend="pool", progress=False)
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=60) == 130  # the driver caught the signal and stopped its workers
     first = {p.parent.name: json.loads(p.read_text()) for p in out.glob("runs/*/result.json")}

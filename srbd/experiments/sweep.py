@@ -724,6 +724,31 @@ def run_sweep(
         raise ValueError(f"workers must be >= 1, got {workers}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    with _exclusive(out / ".lock"):
+        return _run_sweep_locked(spec, out, workers, address, backend, retry_failed, max_runs, quick,
+                                 ship_code, progress, aggregate_after, timeout_s)
+
+
+@contextlib.contextmanager
+def _exclusive(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (released when the process ends, however it ends)."""
+    import fcntl
+
+    with open(path, "w") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RuntimeError(f"another sweep is running into {path.parent} (lock {path})") from None
+        fh.write(str(os.getpid()))
+        fh.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _run_sweep_locked(spec, out, workers, address, backend, retry_failed, max_runs, quick, ship_code,
+                      progress, aggregate_after, timeout_s) -> SweepSummary:
     runs = expand(spec, quick=quick)
     write_json(out / MANIFEST_FILE, {
         "spec": dataclasses.asdict(spec) | {"quick_used": runs[0].quick if runs else spec.quick},
