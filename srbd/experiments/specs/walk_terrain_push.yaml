@@ -1,12 +1,15 @@
-# PENDING: srbd.experiments.walk does not exist yet; the field names `terrain`, `terrain_seed` and
-# `push_force` are the intended ones and must match walk.Config (tests/test_sweep.py checks it once walk
-# exists). Success rate (status ok and not `fell`) against terrain seed and push size.
-#   python -m srbd.experiments.sweep walk_terrain_push --address HEAD:6379
+# Walking robustness (srbd.experiments.walk): success rate (status ok and not `fell`) against the terrain
+# seed of the random blocks and the push size (0.1 s at t = 5 s). 10 x 5 = 50 runs of 30 s; no GIFs.
+#   python -m srbd.experiments.sweep walk_terrain_push --address HEAD:6379        # a cluster
+#   python -m srbd.experiments.sweep walk_terrain_push --quick --workers 2         # 2.5 s runs, here
+# The experiment draws no random numbers of its own (terrain_seed sets the terrain), so one seed per point.
 experiment: walk
 quick: false
 base:
   terrain: random_blocks
+  gif: false
 grid:
   terrain_seed: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
   push_force: [0.0, 25.0, 50.0, 75.0, 100.0]
 seeds: 1
+timeout_s: 3600
