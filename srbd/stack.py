@@ -447,6 +447,7 @@ class ControllerStack:
         self.foot_centre = {}
         self.last_sample = None
         self.touchdowns: list[tuple[float, str, np.ndarray, np.ndarray]] = []
+        self.touchdown_steppable: list[bool] = []
         self._prev_mode = "double"
         self._target_frozen = None
         if sim is not None:
@@ -519,6 +520,9 @@ class ControllerStack:
         if self._prev_mode != "double" and mode != self._prev_mode and self.swing_target is not None:
             landed = "right" if self._prev_mode == "left" else "left"
             self.touchdowns.append((t, landed, self.foot_centre[landed].copy(), self.swing_target.copy()))
+            if self.perception.planner is not None:  # the map as it was when the foot landed
+                ok = self.perception.planner.is_steppable(self.foot_centre[landed][None, :2])[0]
+                self.touchdown_steppable.append(bool(ok))
         if mode != self._prev_mode:
             self._target_frozen = None
         self._prev_mode = mode
@@ -567,17 +571,18 @@ class ControllerStack:
             if cfg.linearization == "reference":
                 ref = self._reference_residual(stances, obs.x, stance_foot)
                 residuals = ref if residuals is None else tuple(a + b for a, b in zip(residuals, ref))
-            footholds = None
             ground = None
             if self.perception.enabled:
                 ground = self.perception.height_fn(float(stance_foot[2]))
-                prev = self.mpc.solution
-                if prev is not None and prev.stances[0] == mode:
-                    fh = self.perception.query(prev.swing_target[:2])
-                    if fh is not None:
-                        footholds = fh[None, :]
-            self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals, ground,
-                            footholds)
+            sol = self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals,
+                                  ground, None)
+            if self.perception.enabled and sol.ok:
+                # the MPC's own next foothold on a not-steppable cell: re-plan with it moved to the nearest
+                # steppable one (pinned); on a steppable cell the map only gave its height
+                fh = self.perception.query(sol.swing_target[:2])
+                if fh is not None and np.linalg.norm(fh[:2] - sol.swing_target[:2]) > 1e-6:
+                    self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals,
+                                    ground, fh[None, :])
             self.mpc.solved_now = True
             timers.add("mpc", time.perf_counter() - tm)
         sol = self.mpc.solution

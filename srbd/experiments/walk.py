@@ -4,10 +4,12 @@
 ``--speed`` (m/s along +x), ``--duration`` (s), ``--residuals`` (feed the online residual estimate to the
 MPC), ``--perception`` (depth camera -> foothold planner -> MPC footholds and ground heights), an optional
 lateral push (``--push-force`` N for ``--push-duration`` s at ``--push-time`` s), ``--stack "key=value,..."``
-for any other ``StackConfig`` field (default ``BEST_STACK``). Writes ``walk.png`` (path, footholds, speed,
-height), ``walk.gif`` (chase camera) and the per-tick log. Metrics: ``fell``, ``duration_s``, ``steps``,
-``distance_m``, ``mean_speed`` (after the take-over), ``commanded_speed``, foothold errors, footholds on
-steppable cells (perception's map) and on flat ground (terrain truth), timing shares, real-time factor.
+for any other ``StackConfig`` field (default ``BEST_STACK`` with ``residual_use=offset``: fed as the full
+affine ``(Â, B̂, b̂)``, the report's way, the residual makes the MPC diverge within a few steps).
+Writes ``walk.png`` (path, footholds, speed, height), ``walk.gif`` (chase camera) and the per-tick log.
+Metrics: ``fell``, ``duration_s``, ``steps``, ``distance_m``, ``mean_speed`` (after the take-over),
+``commanded_speed``, foothold errors, footholds on steppable cells (perception's map when the foot landed)
+and on flat ground (terrain truth), timing shares, real-time factor.
 """
 
 from __future__ import annotations
@@ -75,9 +77,13 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     from sim.video import GifRecorder
     from srbd.closed_loop import BEST_STACK, simulate, stack_config, tracking_metrics
 
+    if config.stack is None:  # the residual at the current sample as an offset (the affine fit diverges)
+        overrides = BEST_STACK + ",residual_use=offset"
+    else:
+        overrides = config.stack
+
     np.random.default_rng(seed)
     out = Path(out)
-    overrides = BEST_STACK if config.stack is None else config.stack
     scfg = stack_config(overrides, speed=config.speed, residuals=config.residuals,
                         perception=config.perception)
     terrain = make_terrain(config.terrain, config.terrain_seed)
@@ -97,7 +103,6 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
                                   push=push)
     if config.gif and "rec" in recorder and recorder["rec"].frames:
         recorder["rec"].save(out / "walk.gif")
-    planner = stack.perception.planner
     sim.close()
     L = result.log
     t = L["t"]
@@ -110,9 +115,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     tds = result.touchdowns
     fh_err = [float(np.linalg.norm((pos - tgt)[:2])) for _, _, pos, tgt in tds]
     flat_ok = [flat_under_foot(terrain, pos[:2]) for _, _, pos, _ in tds]
-    steppable = None
-    if planner is not None and tds:
-        steppable = float(np.mean(planner.is_steppable(np.array([pos[:2] for _, _, pos, _ in tds]))))
+    steppable = float(np.mean(stack.touchdown_steppable)) if stack.touchdown_steppable else None
     summary = result.summary()
     mean_speed = distance / walked if walked > 0 else 0.0
 
