@@ -296,3 +296,7 @@ def test_cli_dry_run(tmp_path, capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 6 and lines[0].endswith("seed=0 x=1.0")
     assert os.path.commonprefix([ln.split()[0] for ln in lines]) != lines[0].split()[0]
+    bad = _spec(tmp_path, "bad", grid={"windw": [1]})
+    with pytest.raises(SystemExit) as exc:
+        sweep.main([str(bad), "--dry-run"])
+    assert exc.value.code == 2 and "no parameter 'windw'" in capsys.readouterr().err

@@ -1121,9 +1121,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.spec is None:
         parser.error("SPEC is required (or --aggregate-only OUT)")
-    spec = load_spec(args.spec)
+    try:
+        spec = load_spec(args.spec)
+        runs = expand(spec, quick=args.quick)  # validates every config before anything runs
+    except (OSError, ValueError, ModuleNotFoundError) as exc:
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
     if args.dry_run:
-        for r in expand(spec, quick=args.quick):
+        for r in runs:
             print(r.key, f"seed={r.seed}", " ".join(f"{k}={v}" for k, v in r.params))
         return 0
     out = args.out if args.out is not None else RESULTS_ROOT / "sweeps" / spec.name
@@ -1137,6 +1141,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"interrupted; finished runs are stored in {out}/runs, re-run the same command to continue",
               file=sys.stderr)
         return 130
+    except (ValueError, RuntimeError) as exc:  # bad option combination, output directory in use
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
     finally:
         signal.signal(signal.SIGTERM, previous)
     print(f"{summary.total} runs: {summary.skipped} already done, {summary.executed} executed "
