@@ -56,7 +56,8 @@ def plot_tracking(result, start_time: float, path: Path, title: str) -> None:
     ax[1, 0].plot(t, L["u"][:, 2], label="measured stance f_z", lw=0.8)
     ax[1, 0].plot(t, L["u_cmd"][:, 1], label="MPC f_y", lw=0.8)
     ax[1, 0].plot(t, L["u"][:, 1], label="measured f_y", lw=0.8)
-    ax[1, 0].set(title="stance force (N)", xlabel="t (s)")
+    top = max(float(np.max(L["u_cmd"][:, 2], initial=0.0)), 400.0) * 1.3
+    ax[1, 0].set(title="stance force (N; impact spikes clipped)", xlabel="t (s)", ylim=(-0.6 * top, top))
     ax[1, 0].legend(fontsize=7)
     ax[1, 1].plot(t, L["x"][:, 6], label="v_x")
     ax[1, 1].plot(t, L["x"][:, 7], label="v_y")
