@@ -217,6 +217,15 @@ def test_ray_backend(tmp_path):
 # --------------------------------------------------------------------------------------- aggregation
 
 
+def test_success_reads_fell_at_any_level():
+    ok = {"status": "ok"}
+    assert sweep.success({**ok, "metrics": {"steps": 3}})
+    assert not sweep.success({**ok, "metrics": {"fell": True}})
+    assert not sweep.success({**ok, "metrics": {"run": {"fell": True, "steps": 2}}})
+    assert sweep.success({**ok, "metrics": {"run": {"fell": False}}})
+    assert not sweep.success({"status": "error", "metrics": {"fell": False}}) and not sweep.success(None)
+
+
 def test_confidence_intervals_against_scipy():
     for k, n in [(0, 5), (3, 10), (10, 10), (37, 120)]:
         rate, lo, hi = sweep.wilson_ci(k, n)
@@ -261,12 +270,15 @@ def test_random_sweep_aggregates_in_process(tmp_path, monkeypatch):
 def test_seed_only_sweep_summary_and_timeout(tmp_path, monkeypatch):
     for k in sweep.THREAD_ENV:
         monkeypatch.delenv(k, raising=False)
-    spec = sweep.load_spec(_spec(tmp_path, base={"x": 1.5}, seeds=6, timeout_s=30))
+    spec = sweep.load_spec(_spec(tmp_path, base={"x": 1.5}, seeds=6, timeout_s=30, exclude_files=["*.txt"]))
     out = tmp_path / "out"
     sweep.run_sweep(spec, out, backend="pool", max_runs=0, progress=False)
     runs = sweep.expand(spec)
     for r in runs:
-        sweep._store(out, sweep.execute_run(r.task(spec.timeout_s)))
+        sweep._store(out, sweep.execute_run(r.task(spec.timeout_s, spec.exclude_files)))
+    run_dir = out / "runs" / runs[0].key
+    assert sorted(p.name for p in run_dir.iterdir()) == ["result.json", "sweep_demo_experiment.json"]
+    assert json.loads((run_dir / "result.json").read_text())["files_dropped"] == ["sweep_demo_experiment.txt"]
     sweep.aggregate(out)
     rows = _csv(out)
     values = [demo.expected_metrics(demo.Config(x=1.5), s)["value"] for s in range(6)]

@@ -18,6 +18,7 @@ SPEC (YAML or JSON) names an experiment that follows the convention of ``srbd.ex
     pythonpath: [.]                   # optional, relative to the SPEC file: for modules outside the package
     timeout_s: 600                    # optional per-run time limit (SIGALRM in the worker; not in the key)
     metrics: [fell, speed]            # optional: the metrics to plot (default: every scalar that varies)
+    exclude_files: ["log/*"]          # optional: glob patterns of run outputs not to keep (big logs)
 
 Every run resolves to a concrete (experiment module, Config, seed) and is keyed by a stable hash of the
 three, so a re-run of the same SPEC skips runs already done. A run is a task (a Ray task when Ray is
@@ -41,6 +42,7 @@ import contextlib
 import csv
 import dataclasses
 import datetime as _dt
+import fnmatch
 import hashlib
 import importlib
 import importlib.util
@@ -94,7 +96,7 @@ THREAD_ENV = {
     "MPLBACKEND": "Agg",
 }
 _SPEC_KEYS = ("experiment", "name", "quick", "base", "grid", "random", "seeds", "pythonpath", "timeout_s",
-              "metrics")
+              "metrics", "exclude_files")
 
 
 # ----------------------------------------------------------------------------------------------- spec
@@ -162,6 +164,7 @@ class SweepSpec:
     name: str = ""
     timeout_s: float | None = None
     metrics: tuple[str, ...] = ()
+    exclude_files: tuple[str, ...] = ()
 
     def __post_init__(self):
         if self.timeout_s is not None and not self.timeout_s > 0:
@@ -232,6 +235,7 @@ class SweepSpec:
             name=str(d.get("name", "")),
             timeout_s=None if d.get("timeout_s") is None else float(d["timeout_s"]),
             metrics=tuple(str(m) for m in (d.get("metrics") or ())),
+            exclude_files=tuple(str(m) for m in (d.get("exclude_files") or ())),
         )
 
     def points(self) -> list[dict[str, Any]]:
@@ -285,10 +289,11 @@ class RunSpec:
     config: dict[str, Any]
     pythonpath: tuple[str, ...] = ()
 
-    def task(self, timeout_s: float | None = None) -> dict[str, Any]:
-        """Plain-dict form sent to a worker (``timeout_s``: per-run time limit, not part of the key)."""
+    def task(self, timeout_s: float | None = None, exclude_files: Sequence[str] = ()) -> dict[str, Any]:
+        """Plain-dict form sent to a worker (``timeout_s``: per-run time limit; ``exclude_files``: glob
+        patterns of output files not to keep; neither is part of the key)."""
         return {
-            "timeout_s": timeout_s,
+            "timeout_s": timeout_s, "exclude_files": list(exclude_files),
             "key": self.key, "module": self.module, "name": self.name, "seed": self.seed,
             "quick": self.quick, "params": dict(self.params), "overrides": dict(self.overrides),
             "pythonpath": list(self.pythonpath),
@@ -481,10 +486,16 @@ def execute_run(task: dict[str, Any], marker_dir: str | None = None, store_dir: 
             signal.signal(signal.SIGALRM, previous)
     result["wall_time_s"] = time.perf_counter() - t0
     result["finished"] = _now()
-    files = {}
+    files, dropped = {}, []
     for path in sorted(tmp.rglob("*")):
         if path.is_file():
-            files[str(path.relative_to(tmp))] = path.read_bytes()
+            rel = str(path.relative_to(tmp))
+            if any(fnmatch.fnmatch(rel, pattern) for pattern in task.get("exclude_files") or ()):
+                dropped.append(rel)
+            else:
+                files[rel] = path.read_bytes()
+    if dropped:
+        result["files_dropped"] = dropped
     shutil.rmtree(tmp, ignore_errors=True)
     payload = {"result": to_jsonable(result), "files": files}
     if store_dir is not None:
@@ -781,7 +792,7 @@ def _run_sweep_locked(spec, out, workers, address, backend, retry_failed, max_ru
         bar.set_postfix(ok=counts["ok"], err=counts["error"], refresh=False)
         bar.update(1)
 
-    tasks = [r.task(spec.timeout_s if timeout_s is None else timeout_s) for r in todo]
+    tasks = [r.task(spec.timeout_s if timeout_s is None else timeout_s, spec.exclude_files) for r in todo]
     try:
         if tasks and backend == "ray":
             _run_ray(tasks, workers, address, ship_code, on_result)
@@ -818,11 +829,21 @@ def flatten_metrics(metrics: Any, prefix: str = "") -> dict[str, Any]:
     return flat
 
 
+def fell_metric(metrics: Any) -> str | None:
+    """Name of the metric that says the robot fell: ``fell``, else the first nested ``<...>.fell``."""
+    flat = flatten_metrics(metrics)
+    if "fell" in flat:
+        return "fell"
+    return next((k for k in flat if k.rsplit(".", 1)[-1] == "fell"), None)
+
+
 def success(result: dict[str, Any] | None) -> bool:
-    """A run succeeded when it finished (status ok) and, if it reports ``fell``, did not fall."""
+    """A run succeeded when it finished (status ok) and, if it reports ``fell`` (at any nesting level, e.g.
+    ``run.fell``), did not fall."""
     if not result or result.get("status") != "ok":
         return False
-    return not bool((result.get("metrics") or {}).get("fell", False))
+    name = fell_metric(result.get("metrics"))
+    return name is None or not bool(flatten_metrics(result.get("metrics"))[name])
 
 
 def _hashable(value: Any) -> Any:

@@ -17,3 +17,7 @@ grid:
   ridge: [0.02, 0.2, 2.0]
 seeds: 1
 timeout_s: 1800
+# the per-tick closed-loop logs (~2 MB per simulated second) are not kept; drop this line to keep them
+exclude_files: ["log/*"]
+metrics: [run.fell, run.steps, median_error.dense.mid_stride, median_error.sparse.mid_stride,
+          median_error.nominal.mid_stride, improvement_mid_stride.sparse]

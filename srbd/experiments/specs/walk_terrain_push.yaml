@@ -13,3 +13,6 @@ grid:
   push_force: [0.0, 25.0, 50.0, 75.0, 100.0]
 seeds: 1
 timeout_s: 3600
+# the per-tick closed-loop logs (~2 MB per simulated second) are not kept; drop this line to keep them
+exclude_files: ["log/*"]
+metrics: [fell, steps, distance_m, speed_error, foothold_error_median_m, mpc_solve_ms_median]
