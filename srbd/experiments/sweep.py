@@ -662,9 +662,6 @@ def _run_ray(tasks: list[dict[str, Any]], workers: int, address: str | None, shi
     if ship_code:
         packages = [importlib.util.find_spec(name) for name in SHIPPED_PACKAGES]
         runtime_env["py_modules"] = [str(Path(p.origin).parent) for p in packages if p and p.origin]
-    extra_paths = sorted({p for t in tasks for p in t["pythonpath"]})
-    if extra_paths:
-        runtime_env["env_vars"]["PYTHONPATH"] = os.pathsep.join(extra_paths)
     kwargs: dict[str, Any] = {"runtime_env": runtime_env, "log_to_driver": False, "logging_level": "warning"}
     if address is None:
         kwargs.update(num_cpus=workers, include_dashboard=False)
