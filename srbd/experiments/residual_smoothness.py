@@ -6,7 +6,9 @@ of the online estimator (``structure``, N = ``window``, λ = ``ridge``), recompu
 recorded samples with ``estimation.analysis.replay`` (the same estimator, so the same numbers). Jumps
 ``δ_B = ‖B̂_{t+1} − B̂_t‖_F``, ``δ_A = ‖Â_{t+1}[x;r]_{t+1} − Â_t[x;r]_t + b̂_{t+1} − b̂_t‖`` within
 ``impact_window`` s of a touchdown count as "near impact". Metrics: their max/median/p95 in both regions and
-the ratio of the maxima, for the dense and the sparse estimator, over the four steps shown.
+the ratio of the maxima, for the dense and the sparse estimator, over the four steps shown; and the jumps
+when the impact samples leave the window (``window`` ticks after a touchdown, "mid-stride" by the time
+criterion, but where the estimate falls back).
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ class Config:
 def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     import matplotlib.pyplot as plt
 
-    from estimation.analysis import replay, residual_smoothness
+    from estimation.analysis import impact_mask, replay, residual_smoothness
     from srbd.closed_loop import BEST_STACK, simulate, stack_config
     from srbd.experiments.residual_accuracy import impact_indices, nominal_matrices, samples
 
@@ -81,6 +83,18 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         sm = residual_smoothness(rep["A_hat"][sel], rep["B_hat"][sel], rep["b_hat"][sel], S["x"][sel],
                                  S["r"][sel], t[sel], impacts[(impacts >= t_lo) & (impacts < t_hi)],
                                  window=config.impact_window)
+        # the impact samples leave the window N ticks later: the estimate jumps back there
+        imp_sel = impacts[(impacts >= t_lo) & (impacts < t_hi)]
+        exit_mask = impact_mask(t[sel], imp_sel + config.window * scfg.dt, config.impact_window)
+        clean = ~(exit_mask | sm["near_impact"])
+        sm["summary"]["window_exit"] = {
+            key: {"max": float(sm["jumps"][key][exit_mask].max()) if exit_mask.any() else None,
+                  "median": float(np.median(sm["jumps"][key][exit_mask])) if exit_mask.any() else None}
+            for key in ("A", "B")}
+        sm["summary"]["mid_stride_without_window_exit"] = {
+            key: {"max": float(sm["jumps"][key][clean].max()) if clean.any() else None,
+                  "median": float(np.median(sm["jumps"][key][clean])) if clean.any() else None}
+            for key in ("A", "B")}
         per[structure] = sm
     main = per[config.structure]
     ts = t[sel]
@@ -108,6 +122,9 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "window_s": [float(t_lo), float(min(t_hi, t[-1]))],
         "delta_A": {s: per[s]["summary"]["delta_A"] for s in per},
         "delta_B": {s: per[s]["summary"]["delta_B"] for s in per},
+        "jumps_when_impacts_leave_window": {s: per[s]["summary"]["window_exit"] for s in per},
+        "jumps_mid_stride_excluding_window_exit": {s: per[s]["summary"]["mid_stride_without_window_exit"]
+                                                   for s in per},
         "norms": {s: {k: per[s]["summary"][f"norm_{k}"] for k in ("A", "B", "b")} for s in per},
         "impact_window_s": config.impact_window,
         "run": {"steps": result.steps, "fell": result.fell, "time_to_fall_s": result.fall_time,
