@@ -331,10 +331,11 @@ class ResidualModule:
         """One-step-ahead ẋ predictions (12,) of the nominal, dense and sparse models from the samples so far
         (out of sample: call before :meth:`update` with this sample)."""
         A, B, b = self.model.linearize(stance)
-        z = np.concatenate([x, r])
-        out = {"nominal": A @ z + B @ u + b}
+        z = np.concatenate([x, r, u, [1.0]])
+        nominal = A @ z[:15] + B @ u + b
+        out = {"nominal": nominal}
         for s in STRUCTURES:
-            out[s] = self._get(s, stance).predict(x, r, u, A, B, b)
+            out[s] = nominal + self._get(s, stance).coefficients() @ z
         return out
 
     def update(self, t: float, stance: str, x, r, u, xdot, impact: bool = False) -> None:
