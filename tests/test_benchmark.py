@@ -150,6 +150,20 @@ def test_targets_table(record):
         assert header in text
 
 
+def test_blas_threads_set_and_restored(record):
+    _, _, data = record
+    m = data["metrics"]
+    # the quick run used one BLAS thread in every OpenBLAS (DESIGN: numbers on one core) ...
+    assert m["blas_threads"] and set(m["blas_threads"].values()) == {1}
+    # ... and gave the process its threads back
+    assert bench.blas_threads() == m["blas_threads_before"]
+    before = bench.blas_threads()
+    try:
+        assert set(bench.blas_threads(1).values()) == {1}
+    finally:
+        assert bench.blas_threads(before) == before
+
+
 def test_pool_mpc_oracle():
     base = dict(
         modes=2,

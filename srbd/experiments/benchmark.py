@@ -112,6 +112,7 @@ class Config:
     loop_structure: str = "dense"
     loop_speed: float = 0.5
     loop_max_episodes: int = 10
+    blas_threads: int | None = 1
 
     @classmethod
     def quick(cls) -> Config:
@@ -132,6 +133,12 @@ class Config:
         )
 
     def __post_init__(self):
+        if self.blas_threads is not None and (
+            int(self.blas_threads) != self.blas_threads or self.blas_threads < 1
+        ):
+            raise ValueError(
+                f"blas_threads must be None (leave as is) or a positive integer, got {self.blas_threads!r}"
+            )
         for name in ("mpc_modes", "mpc_knots", "est_windows"):
             values = getattr(self, name)
             if not values or any(int(v) != v or v < 1 for v in values):
@@ -167,6 +174,43 @@ class Config:
             )
         if self.loop_structure not in ("dense", "sparse"):
             raise ValueError(f"loop_structure must be 'dense' or 'sparse', got {self.loop_structure!r}")
+
+
+_BLAS_SYMBOLS = (
+    ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+    ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+    ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+    ("openblas_get_num_threads", "openblas_set_num_threads"),
+)
+
+
+def blas_threads(n: int | dict[str, int] | None = None) -> dict[str, int]:
+    """Threads of every OpenBLAS loaded in this process (numpy's and scipy's each bundle one), per library
+    file name; with ``n`` (a count, or a count per library name as returned), set them first (what
+    ``threadpoolctl`` does; it is not installed here). Linux only (reads ``/proc/self/maps``); returns {}
+    where no OpenBLAS is found."""
+    import ctypes
+
+    paths = set()
+    try:
+        with open("/proc/self/maps") as fh:
+            for line in fh:
+                path = line.split()[-1]
+                if "openblas" in path.lower() and ".so" in path:
+                    paths.add(path)
+    except OSError:
+        return {}
+    out = {}
+    for path in sorted(paths):
+        lib = ctypes.CDLL(path)
+        for get, put in _BLAS_SYMBOLS:
+            if hasattr(lib, get) and hasattr(lib, put):
+                want = n.get(Path(path).name) if isinstance(n, dict) else n
+                if want is not None:
+                    getattr(lib, put)(ctypes.c_int(int(want)))
+                out[Path(path).name] = int(getattr(lib, get)())
+                break
+    return out
 
 
 def _load() -> list[float]:
@@ -980,44 +1024,39 @@ def _loop_md(loop: dict) -> list[str]:
 
 
 def plot(mpc: dict, path: Path) -> None:
-    """MPC wall median (markers) and p99 (dashed) vs horizon, and the first-knot force error, per method."""
+    """Per method vs horizon: wall median (p99 dashed), CPU median, first-knot force error (log scales)."""
     import matplotlib.pyplot as plt
 
     horizons = [tuple(h) for h in mpc["horizons"]]
     labels = [f"{m}x{k}" for m, k in horizons]
-    fig, ax = plt.subplots(1, 2, figsize=(13, 5))
+    x = np.arange(len(horizons))
+    fig, ax = plt.subplots(1, 3, figsize=(18, 5.5))
     for name in MPC_METHODS:
         rows = [mpc["rows"].get(f"{m}x{k}/{name}") for m, k in horizons]
         if any(r is None for r in rows):
             continue
-        color = None
-        x = np.arange(len(horizons))
-        (line,) = ax[0].plot(
-            x,
-            [r["median_ms"] for r in rows],
-            marker="o",
-            label=name,
-            ls="-" if name.startswith("clarabel") else ":",
-        )
+        ls = "-" if name.startswith("clarabel") else ":"
+        (line,) = ax[0].plot(x, [r["median_ms"] for r in rows], marker="o", ls=ls, label=name)
         color = line.get_color()
         ax[0].plot(x, [r["p99_ms"] for r in rows], ls="--", color=color, alpha=0.4, lw=1)
+        ax[1].plot(x, [r["median_cpu_ms"] for r in rows], marker="o", ls=ls, color=color, label=name)
         err = [
             r["force_err_N"] if np.isfinite(r["force_err_N"]) and r["force_err_N"] > 0 else np.nan
             for r in rows
         ]
-        ax[1].plot(
-            x, err, marker="o", color=color, label=name, ls="-" if name.startswith("clarabel") else ":"
-        )
+        ax[2].plot(x, err, marker="o", ls=ls, color=color, label=name)
     for (m, k), limit in MPC_TARGET_MS.items():
         if (m, k) in horizons:
-            ax[0].plot([horizons.index((m, k))], [limit], "k_", ms=20, mew=2)
+            for a in ax[:2]:
+                a.plot([horizons.index((m, k))], [limit], "k_", ms=20, mew=2)
     for a in ax:
-        a.set_xticks(np.arange(len(horizons)), labels)
+        a.set_xticks(x, labels)
         a.set_yscale("log")
         a.grid(True, which="both", alpha=0.3)
         a.set_xlabel("horizon (stance modes x knots per mode)")
-    ax[0].set(ylabel="ms", title="MPC step (refresh + solve): wall median (p99 dashed); black bar = target")
-    ax[1].set(ylabel="N", title="first-knot force error vs Clarabel 1e-9 on the same QP (median)")
+    ax[0].set(ylabel="ms", title="MPC step (refresh + solve), wall: median, p99 dashed")
+    ax[1].set(ylabel="ms", title="same, process CPU time: median (black bar = DESIGN target)")
+    ax[2].set(ylabel="N", title="first-knot force error vs Clarabel 1e-9, same QP (median)")
     ax[0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -1028,7 +1067,27 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     load_start = _load()
+    # load every library now (scipy, pinocchio/OpenCV each bring their own OpenBLAS), so that the thread
+    # setting reaches all of them and the restore below covers the same set
+    import scipy.linalg  # noqa: F401
+
+    import estimation.benchmark  # noqa: F401
+    import ocp.benchmark  # noqa: F401
+    import perception.benchmark  # noqa: F401
+    import sim.benchmark  # noqa: F401
+
+    blas_before = blas_threads()
+    if config.blas_threads is not None:
+        blas_threads(config.blas_threads)
+    try:
+        return _run(config, out, seed, progress, load_start, blas_before)
+    finally:
+        blas_threads(blas_before)  # restore the process's BLAS threads
+
+
+def _run(config: Config, out: Path, seed: int, progress: bool, load_start, blas_before) -> dict:
     t0 = time.perf_counter()
+    blas_used = blas_threads()
     sections, seconds = {}, {}
     for name, fn in (
         ("mpc", lambda: bench_mpc(config, seed, progress)),
@@ -1056,6 +1115,8 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "loadavg_end": _load(),
         "section_seconds": seconds,
         "total_seconds": time.perf_counter() - t0,
+        "blas_threads": blas_used,
+        "blas_threads_before": blas_before,
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
         "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
     }
