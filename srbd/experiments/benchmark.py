@@ -1027,8 +1027,8 @@ def plot(mpc: dict, path: Path) -> None:
     """Per method vs horizon: wall median (p99 dashed), CPU median, first-knot force error (log scales)."""
     import matplotlib.pyplot as plt
 
-    horizons = [tuple(h) for h in mpc["horizons"]]
-    labels = [f"{m}x{k}" for m, k in horizons]
+    horizons = sorted((tuple(h) for h in mpc["horizons"]), key=lambda h: (h[0] * h[1], h[0]))
+    labels = [f"{m}x{k}\nT={m * k}" for m, k in horizons]
     x = np.arange(len(horizons))
     fig, ax = plt.subplots(1, 3, figsize=(18, 5.5))
     for name in MPC_METHODS:
@@ -1053,7 +1053,7 @@ def plot(mpc: dict, path: Path) -> None:
         a.set_xticks(x, labels)
         a.set_yscale("log")
         a.grid(True, which="both", alpha=0.3)
-        a.set_xlabel("horizon (stance modes x knots per mode)")
+        a.set_xlabel("horizon: stance modes x knots per mode (T knots), by size")
     ax[0].set(ylabel="ms", title="MPC step (refresh + solve), wall: median, p99 dashed")
     ax[1].set(ylabel="ms", title="same, process CPU time: median (black bar = DESIGN target)")
     ax[2].set(ylabel="N", title="first-knot force error vs Clarabel 1e-9, same QP (median)")
