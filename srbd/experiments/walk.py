@@ -2,7 +2,8 @@
 
 ``--terrain`` flat / steps / potholes / random_blocks (``blocks``), ``--terrain-seed`` for the random ones,
 ``--speed`` (m/s along +x), ``--duration`` (s), ``--residuals`` (feed the online residual estimate to the
-MPC), ``--perception`` (depth camera -> foothold planner -> MPC footholds and ground heights), an optional
+MPC; off by default: measured, it makes the walk fall within 6-13 s), ``--perception`` (depth camera ->
+foothold planner -> MPC footholds and ground heights), an optional
 lateral push (``--push-force`` N for ``--push-duration`` s at ``--push-time`` s), ``--stack "key=value,..."``
 for any other ``StackConfig`` field (default ``BEST_STACK`` with ``residual_use=offset``: fed as the full
 affine ``(Â, B̂, b̂)``, the report's way, the residual makes the MPC diverge within a few steps).
@@ -30,7 +31,7 @@ class Config:
     terrain_seed: int = 0
     speed: float = 0.5
     duration: float = 30.0
-    residuals: bool = True
+    residuals: bool = False
     perception: bool = True
     push_force: float = 0.0
     push_time: float = 5.0
