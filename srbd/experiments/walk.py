@@ -1,4 +1,4 @@
-"""Walking with the full stack (MPC + residuals + perception + OSC) on a terrain: the main job.
+"""Walking with the stack (MPC + OSC + perception, residual learning optional) on a terrain: the main job.
 
 ``--terrain`` flat / steps / potholes / random_blocks (``blocks``), ``--terrain-seed`` for the random ones,
 ``--speed`` (m/s along +x), ``--duration`` (s), ``--residuals`` (feed the online residual estimate to the
