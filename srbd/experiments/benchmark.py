@@ -88,7 +88,10 @@ class Config:
     Perception: image sizes ``perception_sizes`` (width, height pairs flattened), ``perception_repeats``.
     Closed loop: ``loop_seconds`` of sim time; ``loop_source`` "auto" (the stack if usable, else the
     standing loop), "stack" or "standing"; MPC at ``loop_mpc_hz``, perception at ``loop_perception_hz``,
-    residual structure ``loop_structure`` for the estimator and the MPC.
+    residual structure ``loop_structure`` for the estimator and the MPC; the stack walks at ``loop_speed``
+    (m/s) and is reset after a fall, at most ``loop_max_episodes`` times.
+    ``blas_threads``: threads of every OpenBLAS in the process during the run (1 = the DESIGN's "one core";
+    None leaves them as they are; restored afterwards).
     """
 
     mpc_modes: tuple[int, ...] = (2, 3, 4)
