@@ -69,6 +69,8 @@ class StackConfig:
     Low level: ``stance_force`` ("jacobian": the report's ``τ = −Jᵀf`` on the stance leg; "track": force
     objective in the OSC; "none"), ``w_force``, ``com_tracking`` (the OSC also tracks the MPC's planned CoM
     along the heading in single stance; off = the report: orientation, CoM height and swing foot only),
+    ``height_from_plan`` (the OSC's CoM height target is the MPC plan's CoM height now instead of the stance
+    foot height + the nominal height, which steps by the terrain step at a stance switch),
     ``swing_height`` (m), ``swing_duration`` (s from lift-off to the swing trajectory's touchdown; None = the
     mode duration), ``use_contact`` (FSM touchdown from contact forces; False = on the schedule only),
     ``freeze_fraction`` (the swing target is held after this fraction of the swing), ``impact_invariant``
@@ -100,6 +102,7 @@ class StackConfig:
     stance_force: str = "jacobian"
     w_force: float = 1e-3
     com_tracking: bool = False
+    height_from_plan: bool = False
     swing_height: float = 0.08
     swing_duration: float | None = None
     use_contact: bool = True
@@ -600,7 +603,8 @@ class ControllerStack:
         return make_plan(stance=mode, force=u[:3], moment=np.array([0.0, u[3], u[4]]),
                          swing_target=target, liftoff_time=self.gait.fsm.swing_start,
                          touchdown_time=touchdown, swing_height=cfg.swing_height,
-                         com_height=float(stance_foot[2] + self.height), pelvis_rpy=[0.0, 0.0, 0.0],
+                         com_height=float(xdes[2]) if cfg.height_from_plan
+                         else float(stance_foot[2] + self.height), pelvis_rpy=[0.0, 0.0, 0.0],
                          com_xy=xdes[:2] if cfg.com_tracking else None,
                          com_velocity=xdes[6:9] if cfg.com_tracking else None)
 
