@@ -12,6 +12,7 @@ from ocp.gait import GaitSchedule
 
 CONES = ("soc", "pyramid")
 RESIDUAL_STRUCTURES = ("dense", "sparse")
+RESIDUAL_BLOCKS = ("p", "theta", "pdot", "omega")
 
 
 def _tuple(value: Any, n: int, name: str, positive: bool = False, nonneg: bool = False) -> tuple[float, ...]:
@@ -47,7 +48,10 @@ class MpcConfig:
     x and y, the others may lie anywhere within ± ``free_region`` (m) of their nominal position.
     Residuals: ``residual_structure`` "dense" (every entry of Â, B̂, b̂ a parameter) or "sparse" (only the
     structural pattern of the nominal model, ``SrbdModel.feature_mask``; fewer non-zeros, entries outside it
-    are dropped and reported).
+    are dropped and reported); ``residual_rows``: the state block rows ("p", "theta", "pdot", "omega") whose
+    residual enters the dynamics (default all, the report; the others are zeroed before they reach the QP —
+    e.g. ``("p", "pdot")`` keeps the translational correction and drops the angular one, which in closed loop
+    mostly measures the OSC's internal torque on the pelvis).
     Solvers: Clarabel tolerance ``clarabel_tol`` (gap and feasibility) and ``clarabel_refinement``
     (iterative refinement of the KKT solves: off by default, it costs ~1/3 of the solve time here and the
     termination criteria still hold the tolerance), OSQP ``osqp_eps`` (abs and rel) with
@@ -74,6 +78,7 @@ class MpcConfig:
     foothold_tolerance: float = 0.005
     free_region: float = 5.0
     residual_structure: str = "dense"
+    residual_rows: tuple[str, ...] = RESIDUAL_BLOCKS
     clarabel_tol: float = 1e-7
     clarabel_refinement: bool = False
     max_iter: int = 50
@@ -114,6 +119,11 @@ class MpcConfig:
             raise ValueError(
                 f"residual_structure must be one of {RESIDUAL_STRUCTURES}, got {self.residual_structure!r}"
             )
+        rows = (self.residual_rows,) if isinstance(self.residual_rows, str) else tuple(self.residual_rows)
+        bad = [r for r in rows if r not in RESIDUAL_BLOCKS]
+        if bad or len(set(rows)) != len(rows):
+            raise ValueError(f"residual_rows must be distinct names from {RESIDUAL_BLOCKS}, got {rows!r}")
+        object.__setattr__(self, "residual_rows", tuple(r for r in RESIDUAL_BLOCKS if r in rows))
         for name in ("clarabel_tol", "osqp_eps"):
             value = getattr(self, name)
             if not (np.isfinite(value) and 0 < value < 1):

@@ -21,7 +21,7 @@ from ocp.config import MpcConfig
 from ocp.gait import GaitPlan
 from ocp.solvers import SOLVERS, SolverResult, make_adapter
 from ocp.transcription import NR, NU, NX, CollocationQp, QpData
-from srbd.model import SLICE_F, SLICE_P, SLICE_PDOT, SrbdModel
+from srbd.model import SLICE_F, SLICE_P, SLICE_PDOT, X_SLICES, SrbdModel
 from srbd.params import STANCES, stance_index
 
 OK_STATUSES = ("solved", "solved_inaccurate")
@@ -80,8 +80,10 @@ class MpcSolution:
         return np.array([np.interp(t, times, xs[:, j]) for j in range(xs.shape[1])])
 
 
-def _residual_stack(residuals: Any, plan: GaitPlan, T: int, M: int) -> np.ndarray:
-    """(T, 12, 21) stack of ``[Â | B̂ | b̂]`` from None, one triple, per-interval or per-mode triples."""
+def _residual_stack(residuals: Any, plan: GaitPlan, T: int, M: int,
+                    rows: tuple[str, ...] = tuple(X_SLICES)) -> np.ndarray:
+    """(T, 12, 21) stack of ``[Â | B̂ | b̂]`` from None, one triple, per-interval or per-mode triples; only the
+    state block ``rows`` are kept (the others zero)."""
     out = np.zeros((T, NX, NX + NR + NU + 1))
     if residuals is None:
         return out
@@ -104,6 +106,9 @@ def _residual_stack(residuals: Any, plan: GaitPlan, T: int, M: int) -> np.ndarra
         out[:] = stack[plan.interval_mode]
     else:
         raise ValueError(f"residual leading axis must be {T} (intervals) or {M} (modes), got {lead}")
+    for name, sl in X_SLICES.items():
+        if name not in rows:
+            out[:, sl] = 0.0
     return out
 
 
@@ -191,7 +196,7 @@ class SrbdMpc:
         ref_xy = p0[:2] if reference_xy is None else np.asarray(reference_xy, dtype=float).reshape(2)
         prm["x0"][:] = x0
         prm["r0"][:] = r0
-        stack = _residual_stack(residuals, plan, T, M)
+        stack = _residual_stack(residuals, plan, T, M, self.config.residual_rows)
         for i, s in enumerate(plan.stances):
             stack[i * K : (i + 1) * K] += self._nominal[s]
         dropped = self.qp.set_dynamics(stack)
