@@ -34,13 +34,16 @@ def test_cli_overrides_and_record(tmp_path):
                                 "--enabled", "false", "--seed", "7"]
     )
     saved = json.loads((tmp_path / "demo.json").read_text())
-    assert saved["config"] == {"steps": 2, "gain": 3.0, "mode": "dense", "enabled": False, "sizes": [0.5, 4.0]}
+    assert saved["config"] == {
+        "steps": 2, "gain": 3.0, "mode": "dense", "enabled": False, "sizes": [0.5, 4.0]
+    }
     assert saved["seed"] == 7 and saved["quick"] is True
     assert saved["metrics"]["nan"] is None  # NaN is written as null, never as invalid JSON
     expected = float(np.random.default_rng(7).normal()) * 3.0
     assert saved["metrics"]["value"] == pytest.approx(expected)
     assert record["metrics"]["steps"] == 2
     assert "cpu" in saved["machine"] and "numpy" in saved["machine"]["versions"]
+    assert saved["machine"]["versions"]["pybullet"] != "?"
 
 
 def test_unknown_parameter_is_rejected():

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime as _dt
+import importlib.metadata
 import json
 import os
 import platform
@@ -81,11 +82,10 @@ def machine_info() -> dict[str, Any]:
     except OSError:
         pass
     versions = {}
-    for mod in ("numpy", "scipy", "casadi", "pinocchio", "pybullet", "clarabel", "osqp", "cv2"):
+    for dist in ("numpy", "scipy", "casadi", "pin", "pybullet", "clarabel", "osqp", "opencv-python-headless"):
         try:
-            m = __import__(mod)
-            versions[mod] = str(getattr(m, "__version__", getattr(m, "printfVersion", lambda: "?")()))
-        except Exception:  # noqa: BLE001 - an absent optional library is simply not listed
+            versions[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:  # an absent optional library is simply not listed
             continue
     return {
         "cpu": cpu,
