@@ -81,11 +81,10 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
                      structure=structure, window=config.window, ridge=config.ridge)
         reps[structure] = rep
         sm = residual_smoothness(rep["A_hat"][sel], rep["B_hat"][sel], rep["b_hat"][sel], S["x"][sel],
-                                 S["r"][sel], t[sel], impacts[(impacts >= t_lo) & (impacts < t_hi)],
-                                 window=config.impact_window)
+                                 S["r"][sel], t[sel], impacts, window=config.impact_window)
         # the impact samples leave the window N ticks later: the estimate jumps back there
-        imp_sel = impacts[(impacts >= t_lo) & (impacts < t_hi)]
-        exit_mask = impact_mask(t[sel], imp_sel + config.window * scfg.dt, config.impact_window)
+        # (every impact of the run: one just before the shown interval leaves the window inside it)
+        exit_mask = impact_mask(t[sel], impacts + config.window * scfg.dt, config.impact_window)
         clean = ~(exit_mask | sm["near_impact"])
         sm["summary"]["window_exit"] = {
             key: {"max": float(sm["jumps"][key][exit_mask].max()) if exit_mask.any() else None,
