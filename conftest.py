@@ -1,4 +1,4 @@
-"""Test-wide settings: headless plotting and quick notebooks."""
+"""Test-wide settings (repo root, so they hold for tests/ and notebooks/ alike): headless, quick notebooks."""
 
 import os
 

@@ -235,6 +235,22 @@ def simulate(config, duration: float, terrain=None, log_dir=None, progress: bool
     return result, stack, sim
 
 
+def record_walk(config, out: Path, desc: str, progress: bool = False, **fields):
+    """The closed-loop walk the residual figures (3, 4/7, 6) are computed from.
+
+    ``config`` is an experiment config with ``stack`` (overrides string, ``None``: :data:`BEST_STACK`),
+    ``speed``, ``window``, ``ridge`` and ``duration``; ``fields`` are further :class:`StackConfig` fields.
+    The per-tick log goes to ``out/log``. Returns ``(result, stack, overrides)`` (``stack.config`` is the
+    resolved :class:`StackConfig`); the sim is closed.
+    """
+    overrides = BEST_STACK if config.stack is None else config.stack
+    scfg = stack_config(overrides, speed=config.speed, window=config.window, ridge=config.ridge, **fields)
+    result, stack, sim = simulate(scfg, config.duration, log_dir=Path(out) / "log", progress=progress,
+                                  desc=desc)
+    sim.close()
+    return result, stack, overrides
+
+
 def tracking_metrics(result: ClosedLoopResult, start_time: float) -> dict:
     """RMS / max tracking errors after the MPC took over against the reference (desired) state of the MPC
     cost: CoM position (reference path, height), pelvis roll/pitch/yaw (level), CoM velocity (the command);

@@ -95,17 +95,13 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     import matplotlib.pyplot as plt
 
     from estimation.analysis import replay
-    from srbd.closed_loop import BEST_STACK, simulate, stack_config
+    from srbd.closed_loop import record_walk
     from srbd.experiments.residual_accuracy import nominal_matrices
 
-    np.random.default_rng(seed)
-    out = Path(out)
-    overrides = BEST_STACK if config.stack is None else config.stack
-    scfg = stack_config(overrides, speed=config.speed, window=config.window, ridge=config.ridge,
-                        residual_structure=config.structure)
-    result, stack, sim = simulate(scfg, config.duration, log_dir=out / "log", progress=progress,
-                                  desc="mode_switch_error")
-    sim.close()
+    out = Path(out)  # the closed loop is deterministic: the seed is only recorded
+    result, stack, overrides = record_walk(config, out, "mode_switch_error", progress=progress,
+                                           residual_structure=config.structure)
+    scfg = stack.config
     L = result.log
     lifts = [(e[0], e[2]) for e in result.fsm_events if e[1] == "liftoff"]
     if len(lifts) < config.step:

@@ -76,15 +76,11 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     from tqdm import tqdm
 
     from estimation.analysis import prediction_error_summary, replay
-    from srbd.closed_loop import BEST_STACK, simulate, stack_config
+    from srbd.closed_loop import record_walk
 
-    np.random.default_rng(seed)
-    out = Path(out)
-    overrides = BEST_STACK if config.stack is None else config.stack
-    scfg = stack_config(overrides, speed=config.speed, window=config.window, ridge=config.ridge)
-    result, stack, sim = simulate(scfg, config.duration, log_dir=out / "log", progress=progress,
-                                  desc="residual_accuracy")
-    sim.close()
+    out = Path(out)  # the closed loop is deterministic: the seed is only recorded
+    result, stack, overrides = record_walk(config, out, "residual_accuracy", progress=progress)
+    scfg = stack.config
     S = samples(result.log)
     t = S["t"]
     impacts = result.impact_times()

@@ -48,17 +48,13 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     import matplotlib.pyplot as plt
 
     from estimation.analysis import impact_mask, replay, residual_smoothness
-    from srbd.closed_loop import BEST_STACK, simulate, stack_config
+    from srbd.closed_loop import record_walk
     from srbd.experiments.residual_accuracy import impact_indices, nominal_matrices, samples
 
-    np.random.default_rng(seed)
-    out = Path(out)
-    overrides = BEST_STACK if config.stack is None else config.stack
-    scfg = stack_config(overrides, speed=config.speed, window=config.window, ridge=config.ridge,
-                        residual_structure=config.structure)
-    result, stack, sim = simulate(scfg, config.duration, log_dir=out / "log", progress=progress,
-                                  desc="residual_smoothness")
-    sim.close()
+    out = Path(out)  # the closed loop is deterministic: the seed is only recorded
+    result, stack, overrides = record_walk(config, out, "residual_smoothness", progress=progress,
+                                           residual_structure=config.structure)
+    scfg = stack.config
     S = samples(result.log)
     t = S["t"]
     A, B, b = nominal_matrices(stack.model, S["mode"])
