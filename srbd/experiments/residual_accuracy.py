@@ -122,6 +122,9 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     ax[1].axhline(summary["nominal"]["mid_stride"]["median"], color="C2", lw=0.8, label="nominal")
     ax[1].set(xscale="log", yscale="log", xlabel="window N (samples)",
               title="median error mid-stride (replay)")
+    windows = sorted({r["window"] for r in sweep})
+    ax[1].set_xticks(windows, [str(w) for w in windows], minor=False)
+    ax[1].set_xticks([], minor=True)
     ax[1].legend(fontsize=6, ncol=2)
     fig.suptitle(f"residual_accuracy: {steps} steps, fell={result.fell}")
     fig.tight_layout()
