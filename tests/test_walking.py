@@ -10,6 +10,12 @@ import pytest
 
 from srbd.closed_loop import BEST_STACK, simulate, stack_config
 
+# The walking configuration found for issue 11 (StackConfig overrides on top of BEST_STACK): a 3-mode MPC
+# horizon (1.05 s: with 2 modes the lateral sway builds up at 1.0 m/s until a foot saturates its reach box)
+# and a lateral reach box that keeps the feet >= 5.5 cm from the CoM line but lets them come closer than the
+# report's 8.5 cm (and 25 cm outward).
+WALK_STACK = BEST_STACK + ",mpc__n_modes=3,mpc__reach_lower=-0.4;-0.08;-0.15,mpc__reach_upper=0.4;0.25;0.1"
+
 
 def _walk(speed: float, duration: float, overrides: str = BEST_STACK) -> dict:
     cfg = stack_config(overrides, speed=speed)
@@ -35,11 +41,13 @@ def test_walk_short_makes_progress():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("speed,duration", [(0.5, 30.0), (0.0, 15.0)])
-def test_walk_flat(speed, duration):
-    """The issue-11 target: 30 s at 0.5 m/s (15 s stepping in place) without a fall, mean speed within
-    0.1 m/s of the command, bounded lateral drift and heading."""
-    m = _walk(speed, duration)
+@pytest.mark.parametrize("speed,duration,overrides", [(0.5, 30.0, BEST_STACK), (0.0, 15.0, BEST_STACK),
+                                                      (1.0, 30.0, WALK_STACK), (0.5, 15.0, WALK_STACK)])
+def test_walk_flat(speed, duration, overrides):
+    """The issue-11 target: 30 s at 0.5 m/s (BEST_STACK; 15 s stepping in place) and 30 s at 1.0 m/s
+    (WALK_STACK) without a fall, mean speed within 0.1 m/s of the command, bounded lateral drift and
+    heading."""
+    m = _walk(speed, duration, overrides)
     assert not m["fell"], m
     assert m["steps"] >= int(0.9 * (duration - 1.1) / 0.35), m
     assert abs(m["speed"] - speed) < 0.1, m
