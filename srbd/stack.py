@@ -63,7 +63,8 @@ class StackConfig:
     estimated), ``residual_use`` ("affine": the report, ``(Â, B̂, b̂)`` enter every knot's dynamics;
     "offset": only the residual evaluated at the latest sample, ``Â[x;r] + B̂u + b̂``, as a constant ``b̂``
     over the horizon — the local fit is not extrapolated along the plan).
-    Perception: ``perception`` on/off, ``perception_rate`` (Hz).
+    Perception: ``perception`` on/off, ``perception_rate`` (Hz), ``perception_self_filter`` (drop the
+    robot's own legs from the depth points: spheres along each tarsus and foot).
     Start-up: ``standing_time`` (s of double-support standing), ``weight_shift_time`` (s moving the CoM over
     the first stance foot), ``shift_fraction`` (0: stay at the middle, 1: over the foot), ``first_stance``.
     Low level: ``stance_force`` ("jacobian": the report's ``τ = −Jᵀf`` on the stance leg; "track": force
@@ -95,6 +96,7 @@ class StackConfig:
     residual_use: str = "affine"
     perception: bool = False
     perception_rate: float = 10.0
+    perception_self_filter: bool = True
     standing_time: float = 0.3
     weight_shift_time: float = 0.8
     shift_fraction: float = 0.7
@@ -263,6 +265,7 @@ class PerceptionModule:
     def reset(self) -> None:
         self._next = 0.0
         self.updates = 0
+        self.failures = 0
         self.moved = 0
         self.queries = 0
         if self.planner is not None:
@@ -277,14 +280,41 @@ class PerceptionModule:
         if self.planner is None or t + 1e-12 < self._next:
             return False
         frame = sim.depth_image()
+        exclude = self.leg_spheres(sim) if self.config.perception_self_filter else ()
         try:
             self.planner.update(frame.depth, frame.camera, frame.extrinsics, frame.world_from_pelvis,
-                                stance_foot_height=stance_foot_height)
+                                stance_foot_height=stance_foot_height, exclude=exclude)
             self.updates += 1
-        except ValueError:
-            pass
+        except ValueError:  # e.g. nothing in view: the planner keeps its last valid map
+            self.failures += 1
         self._next = t + 1.0 / self.config.perception_rate
         return True
+
+    # (link, point in the link frame, radius m): the swing foot and lower leg come into the camera's view
+    # just before touchdown, right where the next foothold is queried; as a bump in the height map they made
+    # the flat ground around the foothold "not steppable" (at 1 m/s most footholds were moved).
+    # Link x axes run along the shin (0.44 m to the tarsus joint) and the tarsus (0.41 m to the ankle).
+    _LEG_SPHERES = (("shin", (0.15, 0.0, 0.0), 0.07), ("shin", (0.30, 0.0, 0.0), 0.07),
+                    ("tarsus", (0.0, 0.0, 0.0), 0.07), ("tarsus", (0.13, 0.0, 0.0), 0.07),
+                    ("tarsus", (0.26, 0.0, 0.0), 0.07), ("tarsus", (0.39, 0.0, 0.0), 0.07),
+                    ("foot", (0.0, 0.0, 0.0), 0.08))
+
+    def leg_spheres(self, sim) -> list[tuple[np.ndarray, float]]:
+        """World spheres ``(centre (3,), radius m)`` covering both lower legs and feet at the sim's state."""
+        import pinocchio as pin
+
+        cassie = sim.cassie
+        q, _ = sim.state()
+        data = cassie.model.createData() if not hasattr(self, "_data") else self._data
+        self._data = data
+        pin.framesForwardKinematics(cassie.model, data, q)
+        spheres = []
+        for side in ("left", "right"):
+            for link, point, radius in self._LEG_SPHERES:
+                frame = data.oMf[cassie.frame_id(f"{side}-{link}")]
+                spheres.append((frame.act(np.asarray(point, float)), radius))
+        spheres.extend((c, 0.06) for c in sim.contact_points_world(q))  # toe and heel
+        return spheres
 
     def height_fn(self, default: float):
         if self.planner is None:
