@@ -35,6 +35,14 @@ from srbd.stack import MODE_CODE, ControllerStack, Observation, StackConfig
 # (instead of the report's fixed τ = −Jᵀf) and the MPC's planned CoM along the heading. Used by the
 # experiments that need a run with steps (Figs. 3, 4, 6); the report's nominal configuration is StackConfig().
 BEST_STACK = "stance_force=track,com_tracking=true"
+# Walking (issue 11): BEST_STACK with a 3-mode (1.05 s) horizon and a lateral reach box that lets the feet
+# come to 5.5 cm of the CoM line and 25 cm outward. With 2 modes and the report's box the MPC pins one foot at
+# the inner edge (8.5 cm) and the lateral sway builds up at 1 m/s until the robot falls.
+WALK_STACK = BEST_STACK + ",mpc__n_modes=3,mpc__reach_lower=-0.4;-0.08;-0.15,mpc__reach_upper=0.4;0.25;0.1"
+# How the online residual enters the MPC when walking: as an offset at the current sample (the report's
+# affine (Â, B̂, b̂) extrapolated over the horizon diverges within a few steps), translational rows only
+# (the ω rows mostly learn the OSC's own torque on the pelvis and the MPC then fights it).
+WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot"
 
 FIELDS = ("t", "x", "xdot", "mode", "contact", "sample", "r", "u", "foot", "force", "cop", "pred_nominal",
           "pred_dense", "pred_sparse", "u_cmd", "xdes", "xref", "swing_target", "mpc_solved", "mpc_ok",

@@ -8,13 +8,7 @@ from the position at the take-over, and the sim's fall detector (pelvis tilt / h
 import numpy as np
 import pytest
 
-from srbd.closed_loop import BEST_STACK, simulate, stack_config
-
-# The walking configuration found for issue 11 (StackConfig overrides on top of BEST_STACK): a 3-mode MPC
-# horizon (1.05 s: with 2 modes the lateral sway builds up at 1.0 m/s until a foot saturates its reach box)
-# and a lateral reach box that keeps the feet >= 5.5 cm from the CoM line but lets them come closer than the
-# report's 8.5 cm (and 25 cm outward).
-WALK_STACK = BEST_STACK + ",mpc__n_modes=3,mpc__reach_lower=-0.4;-0.08;-0.15,mpc__reach_upper=0.4;0.25;0.1"
+from srbd.closed_loop import BEST_STACK, WALK_STACK, simulate, stack_config
 
 
 def _walk(speed: float, duration: float, overrides: str = BEST_STACK) -> dict:

@@ -2,11 +2,12 @@
 
 ``--terrain`` flat / steps / potholes / random_blocks (``blocks``), ``--terrain-seed`` for the random ones,
 ``--speed`` (m/s along +x), ``--duration`` (s), ``--residuals`` (feed the online residual estimate to the
-MPC; off by default: measured, it makes the walk fall within 6-13 s), ``--perception`` (depth camera ->
-foothold planner -> MPC footholds and ground heights), an optional
-lateral push (``--push-force`` N for ``--push-duration`` s at ``--push-time`` s), ``--stack "key=value,..."``
-for any other ``StackConfig`` field (default ``BEST_STACK`` with ``residual_use=offset``: fed as the full
-affine ``(Â, B̂, b̂)``, the report's way, the residual makes the MPC diverge within a few steps).
+MPC, on by default), ``--perception`` (depth camera -> foothold planner -> MPC footholds and ground
+heights, on by default), an optional lateral push (``--push-force`` N for ``--push-duration`` s at
+``--push-time`` s), ``--stack "key=value,..."`` for any other ``StackConfig`` field (default
+``WALK_STACK + WALK_RESIDUALS`` of :mod:`srbd.closed_loop`: 3-mode horizon, wide lateral reach box, residual
+as a translational offset. Fed as the full affine ``(Â, B̂, b̂)``, the report's way
+(``--stack "stance_force=track,com_tracking=true"``), the residual makes the MPC diverge within a few steps).
 Writes ``walk.png`` (path, footholds, speed, height), ``walk.gif`` (chase camera) and the per-tick log.
 Metrics: ``fell``, ``duration_s``, ``steps``, ``distance_m``, ``mean_speed`` (after the take-over),
 ``commanded_speed``, foothold errors, footholds on steppable cells (perception's map when the foot landed)
@@ -31,7 +32,7 @@ class Config:
     terrain_seed: int = 0
     speed: float = 0.5
     duration: float = 30.0
-    residuals: bool = False
+    residuals: bool = True
     perception: bool = True
     push_force: float = 0.0
     push_time: float = 5.0
@@ -76,15 +77,10 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     import matplotlib.pyplot as plt
 
     from sim.video import GifRecorder
-    from srbd.closed_loop import BEST_STACK, simulate, stack_config, tracking_metrics
+    from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK, simulate, stack_config, tracking_metrics
 
-    if config.stack is None:  # the residual at the current sample as an offset (the affine fit diverges)
-        overrides = BEST_STACK + ",residual_use=offset"
-    else:
-        overrides = config.stack
-
-    np.random.default_rng(seed)
-    out = Path(out)
+    overrides = WALK_STACK + "," + WALK_RESIDUALS if config.stack is None else config.stack
+    out = Path(out)  # the closed loop is deterministic: the seed is only recorded
     scfg = stack_config(overrides, speed=config.speed, residuals=config.residuals,
                         perception=config.perception)
     terrain = make_terrain(config.terrain, config.terrain_seed)
