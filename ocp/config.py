@@ -39,7 +39,9 @@ class MpcConfig:
     so the weights are dimensionless; ``foothold_weight`` (1/m²) pulls each planned foothold towards its
     nominal offset from the desired CoM at touchdown (0 = eq 6a exactly).
     Reference: CoM height ``height`` (m) above the current stance foot (``None`` = nominal p*_z − r*_z),
-    θ = 0, the commanded planar velocity.
+    θ = 0, the commanded planar velocity; ``height_ramp`` (s): the reference height moves from the previous
+    mode's ground to the mode's own over the first ``height_ramp`` s of each mode (smoothstep; 0 = a step at
+    the mode boundary, the report's reference; > 0 keeps a terrain step from kicking the CoM).
     Constraints: friction ``mu``; ``cone`` "soc" (exact ‖f_xy‖ ≤ μ f_z) or "pyramid" (inscribed,
     |f_x|, |f_y| ≤ μ/√2 f_z); ``fz_min``/``fz_max`` (N); ``tau_max`` (|τ_y|, |τ_z| bounds, N m); foothold
     reach box ``reach_lower``/``reach_upper`` (m) about the nominal left-foot offset r*_left − p* (mirrored
@@ -67,6 +69,7 @@ class MpcConfig:
     r_diag: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0)
     foothold_weight: float = 10.0
     height: float | None = None
+    height_ramp: float = 0.0
     mu: float = 0.7
     cone: str = "soc"
     fz_min: float = 0.0
@@ -103,6 +106,8 @@ class MpcConfig:
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
         if self.height is not None and not (np.isfinite(self.height) and self.height > 0):
             raise ValueError(f"height must be positive (m) or None, got {self.height}")
+        if not (np.isfinite(self.height_ramp) and self.height_ramp >= 0):
+            raise ValueError(f"height_ramp must be >= 0 s, got {self.height_ramp}")
         if not (np.isfinite(self.mu) and self.mu > 0):
             raise ValueError(f"mu must be positive, got {self.mu}")
         if self.cone not in CONES:

@@ -181,7 +181,7 @@ class SrbdMpc:
 
     def _fill(self, x0: np.ndarray, plan: GaitPlan, stance_foot: Any, velocity: Any, residuals: Any,
               ground_height: float | Callable | None, reference_xy: Any = None,
-              footholds: Any = None) -> dict[str, Any]:
+              footholds: Any = None, previous_ground: float | None = None) -> dict[str, Any]:
         prm = self.qp.params
         T, K, M = self.T, self.K, self.M
         s0 = plan.stances[0]
@@ -244,7 +244,16 @@ class SrbdMpc:
         xdes = prm["xdes"]
         xdes[:] = 0.0
         xdes[:, 0:2] = ref_xy + np.outer(plan.knot_times, v)
-        xdes[:, 2] = grounds[plan.interval_mode] + self._height
+        m = plan.interval_mode
+        if self.config.height_ramp > 0:
+            prev = np.empty(M)
+            prev[0] = r0[2] if previous_ground is None else float(previous_ground)
+            prev[1:] = grounds[:-1]
+            s_ramp = np.clip((plan.knot_times - plan.mode_start[m]) / self.config.height_ramp, 0.0, 1.0)
+            w = s_ramp * s_ramp * (3.0 - 2.0 * s_ramp)
+            xdes[:, 2] = prev[m] + (grounds[m] - prev[m]) * w + self._height
+        else:
+            xdes[:, 2] = grounds[m] + self._height
         xdes[:, SLICE_PDOT.start : SLICE_PDOT.start + 2] = v
         uref = prm["uref"]
         for i, s in enumerate(plan.stances):
@@ -263,6 +272,7 @@ class SrbdMpc:
         ground_height: float | Callable[[float, float], float] | None = None,
         reference_xy: Any = None,
         footholds: Any = None,
+        previous_ground: float | None = None,
     ) -> MpcSolution:
         """Plan from ``x0`` (12) at ``phase`` (s since the ``stance`` foot touched down).
 
@@ -275,7 +285,9 @@ class SrbdMpc:
         point to correct drift, with ``q_diag`` weights on p_x, p_y); ``footholds``: (n, 2) or (n, 3)
         targets for the next n planned footholds (e.g. perception's; NaN rows free) pinned to
         ± ``config.foothold_tolerance`` in x, y; their z (if given) is the ground there, else
-        ``ground_height`` at the target.
+        ``ground_height`` at the target; ``previous_ground`` (m): the ground the current mode's reference
+        height ramps from (the swing foot's lift-off height; default the stance foot's: no ramp in mode 0),
+        used when ``config.height_ramp > 0``.
         Shape errors raise ValueError; numerical trouble never raises (see ``MpcSolution.status``).
         """
         start = time.perf_counter()
@@ -294,7 +306,10 @@ class SrbdMpc:
             finite = finite and all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in residuals)
         if not finite:
             return self._fallback(plan, x0, "invalid_input", start, stance_foot=stance_foot)
-        info = self._fill(x0, plan, stance_foot, velocity, residuals, ground_height, reference_xy, footholds)
+        if previous_ground is not None and not np.isfinite(previous_ground):
+            return self._fallback(plan, x0, "invalid_input", start, stance_foot=stance_foot)
+        info = self._fill(x0, plan, stance_foot, velocity, residuals, ground_height, reference_xy, footholds,
+                          previous_ground)
         if not (np.all(np.isfinite(self.qp.params["ground"])) and np.all(np.isfinite(self.qp.params["r0"]))):
             return self._fallback(plan, x0, "invalid_input", start, stance_foot=stance_foot)
         self.qp.refresh()

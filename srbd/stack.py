@@ -72,8 +72,17 @@ class StackConfig:
     along the heading in single stance; off = the report: orientation, CoM height and swing foot only),
     ``height_from_plan`` (the OSC's CoM height target is the MPC plan's CoM height now instead of the stance
     foot height + the nominal height, which steps by the terrain step at a stance switch),
-    ``swing_height`` (m), ``swing_duration`` (s from lift-off to the swing trajectory's touchdown; None = the
-    mode duration), ``use_contact`` (FSM touchdown from contact forces; False = on the schedule only),
+    ``swing_height`` (m), ``swing_apex_above_higher`` (the apex is ``swing_height`` above the higher of the
+    lift-off and touchdown heights, not above their mean: clears a step up), ``foothold_height_at_target``
+    (perception: the swing target's ground height is the map's at the MPC's optimized foothold, re-planned
+    with it pinned when it differs by > 5 mm from the height the MPC used, which was queried at the
+    nominal foothold; off: only a foothold on a not-steppable cell is re-planned), ``foothold_footprint``
+    (m, perception: > 0 checks the whole foot, this half-length along the heading and ±3 cm across, for
+    steppable and level (< 1 cm) cells and moves the foothold to the nearest such point within 0.2 m: a foot
+    centre on a steppable cell 4 cm past a step edge otherwise lands with its heel on the edge; 0 = only
+    the centre's cell), ``swing_duration`` (s
+    from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
+    touchdown from contact forces; False = on the schedule only),
     ``freeze_fraction`` (the swing target is held after this fraction of the swing), ``impact_invariant``
     (the OSC's impact-invariant projection), ``control_decimation`` (OSC every k sim ticks, zero-order hold).
     ``dt``: sim tick (s).
@@ -106,6 +115,9 @@ class StackConfig:
     com_tracking: bool = False
     height_from_plan: bool = False
     swing_height: float = 0.08
+    swing_apex_above_higher: bool = False
+    foothold_height_at_target: bool = False
+    foothold_footprint: float = 0.0
     swing_duration: float | None = None
     use_contact: bool = True
     freeze_fraction: float = 0.7
@@ -316,6 +328,37 @@ class PerceptionModule:
         spheres.extend((c, 0.06) for c in sim.contact_points_world(q))  # toe and heel
         return spheres
 
+    def footprint_query(self, xy, yaw: float, half_length: float, radius: float = 0.2,
+                        spacing: float = 0.02) -> np.ndarray | None:
+        """Nearest foothold (3,) to ``xy`` (within ``radius`` m, on a ``spacing`` m grid) whose whole foot
+        (``half_length`` m along the heading ``yaw``, ±3 cm across) lies on steppable cells within 1 cm of
+        one height; None when there is none (or no map)."""
+        if self.planner is None:
+            return None
+        self.queries += 1
+        n = int(round(radius / spacing))
+        g = np.arange(-n, n + 1) * spacing
+        off = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+        off = off[np.argsort(np.hypot(off[:, 0], off[:, 1]), kind="stable")]
+        off = off[np.hypot(off[:, 0], off[:, 1]) <= radius + 1e-9]
+        along = np.array([np.cos(yaw), np.sin(yaw)])
+        across = np.array([-along[1], along[0]])
+        ls = np.linspace(-half_length, half_length, 7)
+        ws = np.array([-0.03, 0.0, 0.03])
+        foot = (ls[:, None, None] * along + ws[None, :, None] * across).reshape(-1, 2)  # (21, 2)
+        pts = np.asarray(xy, float)[:2] + off[:, None, :] + foot[None, :, :]  # (C, 21, 2)
+        flat = pts.reshape(-1, 2)
+        ok = self.planner.is_steppable(flat).reshape(len(off), -1).all(axis=1)
+        h = np.asarray(self.planner.height(flat, default=np.nan)).reshape(len(off), -1)
+        with np.errstate(invalid="ignore"):
+            ok &= np.isfinite(h).all(axis=1) & (np.ptp(h, axis=1) < 0.01)
+        if not ok.any():
+            return None
+        k = int(np.argmax(ok))
+        self.moved += int(k > 0)
+        c = np.asarray(xy, float)[:2] + off[k]
+        return np.array([c[0], c[1], float(np.median(h[k]))])
+
     def height_fn(self, default: float):
         if self.planner is None:
             return None
@@ -418,11 +461,11 @@ class MpcModule:
         return self.solution is None or switched or tick % self.config.mpc_period_ticks == 0
 
     def update(self, t: float, x, stance: str, phase: float, stance_foot, reference_xy, residuals,
-               ground_height, footholds):
+               ground_height, footholds, previous_ground=None):
         velocity = (self.config.speed, self.config.lateral_speed)
         sol = self.mpc.solve(x, phase=phase, stance=stance, stance_foot=stance_foot, velocity=velocity,
                              residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
-                             footholds=footholds)
+                             footholds=footholds, previous_ground=previous_ground)
         self.solution = sol
         self.t_solve = t
         self.solves += 1
@@ -484,6 +527,7 @@ class ControllerStack:
         self.touchdown_steppable: list[bool] = []
         self._prev_mode = "double"
         self._target_frozen = None
+        self._liftoff_ground = None
         if sim is not None:
             q, v = sim.state()
             self.osc.set_nominal(q)
@@ -509,10 +553,19 @@ class ControllerStack:
         z = self.foot_centre[mode][2] if mode != "double" else 0.5 * (
             self.foot_centre["left"][2] + self.foot_centre["right"][2])
         xr[:2] = self.reference_xy(t)
-        xr[2] = z + self.height
+        xr[2] = (self._ramped_ground(t, z) if mode != "double" else z) + self.height
         if t >= cfg.start_time:
             xr[6:8] = (cfg.speed, cfg.lateral_speed)
         return xr
+
+    def _ramped_ground(self, t: float, stance_z: float) -> float:
+        """Ground (m) under the CoM height reference in single stance: the stance foot's height, ramped from
+        the lift-off height of the swing foot over ``mpc.height_ramp`` s after the switch (as the MPC's)."""
+        ramp = self.config.mpc.height_ramp
+        if ramp <= 0 or self._liftoff_ground is None:
+            return stance_z
+        s = min(max((t - self.gait.fsm.swing_start) / ramp, 0.0), 1.0)
+        return self._liftoff_ground + (stance_z - self._liftoff_ground) * s * s * (3.0 - 2.0 * s)
 
     def _reference_residual(self, stances, x, r0):
         """Extra residual moving the MPC's linearization from the static point to the current state."""
@@ -559,6 +612,8 @@ class ControllerStack:
                 self.touchdown_steppable.append(bool(ok))
         if mode != self._prev_mode:
             self._target_frozen = None
+            if mode != "double":  # the swing foot's height at lift-off: the ground the CoM ramps from
+                self._liftoff_ground = float(self.foot_centre["right" if mode == "left" else "left"][2])
         self._prev_mode = mode
         R, _ = osc.base_pose()
         yaw = float(np.arctan2(R[1, 0], R[0, 0]))
@@ -609,14 +664,21 @@ class ControllerStack:
             if self.perception.enabled:
                 ground = self.perception.height_fn(float(stance_foot[2]))
             sol = self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals,
-                                  ground, None)
+                                  ground, None, self._liftoff_ground)
             if self.perception.enabled and sol.ok:
                 # the MPC's own next foothold on a not-steppable cell: re-plan with it moved to the nearest
-                # steppable one (pinned); on a steppable cell the map only gave its height
-                fh = self.perception.query(sol.swing_target[:2])
-                if fh is not None and np.linalg.norm(fh[:2] - sol.swing_target[:2]) > 1e-6:
+                # steppable one (pinned); on a steppable cell the map only gave its height (at the nominal
+                # foothold, or with foothold_height_at_target at the optimized one)
+                if cfg.foothold_footprint > 0:
+                    fh = self.perception.footprint_query(sol.swing_target[:2], yaw, cfg.foothold_footprint)
+                    if fh is None:
+                        fh = self.perception.query(sol.swing_target[:2])
+                else:
+                    fh = self.perception.query(sol.swing_target[:2])
+                if fh is not None and (np.linalg.norm(fh[:2] - sol.swing_target[:2]) > 1e-6 or (
+                        cfg.foothold_height_at_target and abs(fh[2] - sol.swing_target[2]) > 0.005)):
                     self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals,
-                                    ground, fh[None, :])
+                                    ground, fh[None, :], self._liftoff_ground)
             self.mpc.solved_now = True
             timers.add("mpc", time.perf_counter() - tm)
         sol = self.mpc.solution
@@ -630,11 +692,15 @@ class ControllerStack:
         touchdown = self.gait.fsm.planned_touchdown if cfg.swing_duration is None \
             else self.gait.fsm.swing_start + cfg.swing_duration
         xdes = self.mpc.state_at(t)
+        apex = cfg.swing_height
+        if cfg.swing_apex_above_higher and self._liftoff_ground is not None:
+            apex += 0.5 * abs(float(target[2]) - self._liftoff_ground)
         return make_plan(stance=mode, force=u[:3], moment=np.array([0.0, u[3], u[4]]),
                          swing_target=target, liftoff_time=self.gait.fsm.swing_start,
-                         touchdown_time=touchdown, swing_height=cfg.swing_height,
+                         touchdown_time=touchdown, swing_height=apex,
                          com_height=float(xdes[2]) if cfg.height_from_plan
-                         else float(stance_foot[2] + self.height), pelvis_rpy=[0.0, 0.0, 0.0],
+                         else float(self._ramped_ground(t, float(stance_foot[2])) + self.height),
+                         pelvis_rpy=[0.0, 0.0, 0.0],
                          com_xy=xdes[:2] if cfg.com_tracking else None,
                          com_velocity=xdes[6:9] if cfg.com_tracking else None)
 

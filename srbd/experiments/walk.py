@@ -10,7 +10,8 @@ as a translational offset. Fed as the full affine ``(Â, B̂, b̂)``, the report
 (``--stack "stance_force=track,com_tracking=true"``), the residual makes the MPC diverge within a few steps).
 Writes ``walk.png`` (path, footholds, speed, height), ``walk.gif`` (chase camera) and the per-tick log.
 Metrics: ``fell``, ``duration_s``, ``steps``, ``distance_m``, ``mean_speed`` (after the take-over),
-``commanded_speed``, foothold errors, footholds on steppable cells (perception's map when the foot landed)
+``commanded_speed``, ``lateral_drift_m`` (CoM y from the take-over to the end), foothold errors,
+footholds on steppable cells (perception's map when the foot landed)
 and on flat ground (terrain truth), timing shares, real-time factor.
 """
 
@@ -152,7 +153,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "duration_s": result.duration_s, "time_walked_s": walked, "steps": result.steps,
         "distance_m": distance, "mean_speed": mean_speed, "commanded_speed": config.speed,
         "speed_error": mean_speed - config.speed,
-        "lateral_drift_m": float(L["x"][-1, 1] - L["x"][0, 1]),
+        "lateral_drift_m": float(L["x"][-1, 1] - L["x"][np.argmax(after), 1]) if after.any() else 0.0,
         "touchdown_kinds": {k: sum(1 for e in result.fsm_events if e[1] == k)
                             for k in ("touchdown", "early", "late", "forced", "scheduled")},
         "foothold_error_median_m": float(np.median(fh_err)) if fh_err else None,
