@@ -196,6 +196,7 @@ class OscConfig:
     w_swing: float = 10.0
     swing_height: float = 0.10
     swing_down_speed: float = 0.3
+    swing_step_profile: bool = False
     # posture of the actuated joints
     kp_posture: float = 100.0
     kd_posture: float = 20.0
@@ -592,12 +593,15 @@ class WholeBodyQp:
 # ----------------------------------------------------------------------------------------------------------
 
 
-def swing_trajectory(p0, p1, t0, t1, t, apex, down_speed=0.3):
+def swing_trajectory(p0, p1, t0, t1, t, apex, down_speed=0.3, step_profile=False):
     """Swing-foot point reference at time ``t`` (s): position, velocity, acceleration (3,) each, world.
 
     Horizontal: minimum-jerk from ``p0`` to ``p1`` over ``[t0, t1]``. Vertical: minimum-jerk blend from
     ``p0_z`` to ``p1_z`` plus a bump ``apex·64 s³(1-s)³`` (peak ``apex`` above the blend at mid-swing, zero
-    velocity and acceleration at both ends). After ``t1`` (late touchdown) the point keeps descending at
+    velocity and acceleration at both ends). ``step_profile``: the vertical blend runs over the first half
+    of the swing when ``p1`` is higher (up before over a step) and over the second half when it is lower
+    (over before down into a hole or off a step), so the foot is at the higher level when it crosses the
+    edge. After ``t1`` (late touchdown) the point keeps descending at
     ``down_speed`` (m/s) below the target so the foot seeks the ground.
     """
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
@@ -615,6 +619,15 @@ def swing_trajectory(p0, p1, t0, t1, t, apex, down_speed=0.3):
     pos = p0 + (p1 - p0) * b
     vel = (p1 - p0) * db
     acc = (p1 - p0) * ddb
+    if step_profile and p1[2] != p0[2]:
+        lo = 0.0 if p1[2] > p0[2] else 0.5
+        inside = lo <= s <= lo + 0.5
+        sz = min(max((s - lo) / 0.5, 0.0), 1.0)
+        k = 2.0 / T  # d sz / dt inside the half
+        dz = p1[2] - p0[2]
+        pos[2] = p0[2] + dz * (10 * sz**3 - 15 * sz**4 + 6 * sz**5)
+        vel[2] = dz * (30 * sz**2 - 60 * sz**3 + 30 * sz**4) * k * inside
+        acc[2] = dz * (60 * sz - 180 * sz**2 + 120 * sz**3) * k * k * inside
     pos[2] += apex * bump
     vel[2] += apex * dbump
     acc[2] += apex * ddbump
@@ -977,7 +990,8 @@ class LowLevelController:
             t1 = plan.touchdown_time if plan.touchdown_time is not None else self._swing_t0 + 0.35
             apex = plan.swing_height if plan.swing_height is not None else cfg.swing_height
             pd, vdes, ades = swing_trajectory(self._swing_start, np.asarray(plan.swing_target, float),
-                                              self._swing_t0, t1, t, apex, cfg.swing_down_speed)
+                                              self._swing_t0, t1, t, apex, cfg.swing_down_speed,
+                                              cfg.swing_step_profile)
             J = sum(k[1] for k in kin) * inv
             vel = sum(k[2] for k in kin) * inv
             drift = sum(k[3] for k in kin) * inv

@@ -73,7 +73,9 @@ class StackConfig:
     ``height_from_plan`` (the OSC's CoM height target is the MPC plan's CoM height now instead of the stance
     foot height + the nominal height, which steps by the terrain step at a stance switch),
     ``swing_height`` (m), ``swing_apex_above_higher`` (the apex is ``swing_height`` above the higher of the
-    lift-off and touchdown heights, not above their mean: clears a step up), ``foothold_height_at_target``
+    lift-off and touchdown heights, not above their mean: clears a step up), ``swing_step_profile`` (the
+    swing's vertical blend in the first half of the swing up a step, in the second half down one:
+    ``ocp.osc.swing_trajectory``), ``foothold_height_at_target``
     (perception: the swing target's ground height is the map's at the MPC's optimized foothold, re-planned
     with it pinned when it differs by > 5 mm from the height the MPC used, which was queried at the
     nominal foothold; off: only a foothold on a not-steppable cell is re-planned), ``foothold_footprint``
@@ -116,6 +118,7 @@ class StackConfig:
     height_from_plan: bool = False
     swing_height: float = 0.08
     swing_apex_above_higher: bool = False
+    swing_step_profile: bool = False
     foothold_height_at_target: bool = False
     foothold_footprint: float = 0.0
     swing_duration: float | None = None
@@ -498,6 +501,7 @@ class ControllerStack:
         self.mpc_model = SrbdModel(self.params, variant=config.model_variant)
         osc_cfg = OscConfig(stance_force=config.stance_force, w_force=config.w_force,
                             swing_height=config.swing_height, impact_invariant=config.impact_invariant,
+                            swing_step_profile=config.swing_step_profile,
                             w_com_sagittal=1.0 if config.com_tracking else 0.0)
         self.osc = LowLevelController.from_cassie(self.cassie, osc_cfg)
         self.gait = GaitScheduler(config)

@@ -77,3 +77,27 @@ def test_footprint_query_keeps_the_heel_off_a_step_edge():
 def test_height_ramp_validation():
     with pytest.raises(ValueError, match="height_ramp"):
         MpcConfig(height_ramp=-0.1)
+
+
+@pytest.mark.parametrize("dz", [-0.05, 0.05])
+def test_swing_step_profile_derivatives_and_edge_clearance(dz):
+    """Velocity and acceleration are the time derivatives of the position (central differences); the foot
+    is at the higher of the two levels (plus clearance) while it crosses the middle third of the stride."""
+    from ocp.osc import swing_trajectory
+
+    p0, p1 = np.array([0.0, 0.0, 0.05]), np.array([0.3, 0.0, 0.05 + dz])
+    ts = np.linspace(0.002, 0.348, 400)
+    h = 1e-6
+    for t in ts:
+        pos, vel, acc = swing_trajectory(p0, p1, 0.0, 0.35, t, 0.08, step_profile=True)
+        pp, vp, _ = swing_trajectory(p0, p1, 0.0, 0.35, t + h, 0.08, step_profile=True)
+        pm, vm, _ = swing_trajectory(p0, p1, 0.0, 0.35, t - h, 0.08, step_profile=True)
+        np.testing.assert_allclose(vel, (pp - pm) / (2 * h), atol=1e-5)
+        np.testing.assert_allclose(acc, (vp - vm) / (2 * h), atol=2e-3)
+        if 0.1 <= pos[0] <= 0.2:
+            assert pos[2] > max(p0[2], p1[2]) + 0.03, (t, pos)
+    # ends: at the lift-off and touchdown points with zero velocity
+    for t, p in ((0.0, p0), (0.35 - 1e-9, p1)):
+        pos, vel, _ = swing_trajectory(p0, p1, 0.0, 0.35, t, 0.08, step_profile=True)
+        np.testing.assert_allclose(pos, p, atol=1e-6)
+        np.testing.assert_allclose(vel, 0.0, atol=1e-4)

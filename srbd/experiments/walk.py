@@ -12,7 +12,8 @@ Writes ``walk.png`` (path, footholds, speed, height), ``walk.gif`` (chase camera
 Metrics: ``fell``, ``duration_s``, ``steps``, ``distance_m``, ``mean_speed`` (after the take-over),
 ``commanded_speed``, ``lateral_drift_m`` (CoM y from the take-over to the end), foothold errors,
 footholds on steppable cells (perception's map when the foot landed)
-and on flat ground (terrain truth), timing shares, real-time factor.
+and on flat ground (terrain truth), ``touchdown_log`` (per touchdown: t, foot, landed x y z, target x y z,
+steppable, flat), timing shares, real-time factor.
 """
 
 from __future__ import annotations
@@ -160,6 +161,9 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "foothold_error_max_m": float(np.max(fh_err)) if fh_err else None,
         "footholds_on_flat_fraction": float(np.mean(flat_ok)) if flat_ok else None,
         "footholds_steppable_fraction": steppable,
+        "touchdown_log": [[float(t_), foot, *np.round(pos, 4).tolist(), *np.round(tgt, 4).tolist(),
+                           bool(stack.touchdown_steppable[k]) if k < len(stack.touchdown_steppable) else None,
+                           flat_ok[k]] for k, (t_, foot, pos, tgt) in enumerate(tds)],
         "perception_updates": stack.perception.updates, "footholds_moved": stack.perception.moved,
         **tracking_metrics(result, t_start),
         "mpc_solves": result.mpc_solves, "mpc_failures": result.mpc_failures,
