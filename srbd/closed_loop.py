@@ -43,6 +43,14 @@ WALK_STACK = BEST_STACK + ",mpc__n_modes=3,mpc__reach_lower=-0.4;-0.08;-0.15,mpc
 # affine (Â, B̂, b̂) extrapolated over the horizon diverges within a few steps), translational rows only
 # (the ω rows mostly learn the OSC's own torque on the pelvis and the MPC then fights it).
 WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot"
+# Terrain (issue 11, steps and potholes with perception): the CoM height reference ramps from the lift-off
+# ground over 0.3 s after a switch (MPC and OSC; a 5 cm step in it at the switch set off a vertical bounce
+# and the fall), the swing target's ground height from the map at the MPC's optimized foothold (it was
+# queried at the nominal one: a foot 10 cm before a step was sent 5 cm too high), the swing foot up before
+# over a step and over before down, and the whole foot (±12 cm along the heading) on steppable level cells
+# (a centre 4 cm past an edge put the heel on it).
+WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
+                "foothold_footprint=0.12")
 
 FIELDS = ("t", "x", "xdot", "mode", "contact", "sample", "r", "u", "foot", "force", "cop", "pred_nominal",
           "pred_dense", "pred_sparse", "u_cmd", "xdes", "xref", "swing_target", "mpc_solved", "mpc_ok",

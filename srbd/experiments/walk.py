@@ -6,7 +6,9 @@ MPC, on by default), ``--perception`` (depth camera -> foothold planner -> MPC f
 heights, on by default), an optional lateral push (``--push-force`` N for ``--push-duration`` s at
 ``--push-time`` s), ``--stack "key=value,..."`` for any other ``StackConfig`` field (default
 ``WALK_STACK + WALK_RESIDUALS`` of :mod:`srbd.closed_loop`: 3-mode horizon, wide lateral reach box, residual
-as a translational offset. Fed as the full affine ``(Â, B̂, b̂)``, the report's way
+as a translational offset; ``--terrain-adapt true`` appends ``WALK_TERRAIN``: CoM height reference ramped
+across terrain steps, foothold heights at the optimized footholds, step-aware swing, whole-foot
+steppability). Fed as the full affine ``(Â, B̂, b̂)``, the report's way
 (``--stack "stance_force=track,com_tracking=true"``), the residual makes the MPC diverge within a few steps).
 Writes ``walk.png`` (path, footholds, speed, height), ``walk.gif`` (chase camera) and the per-tick log.
 Metrics: ``fell``, ``duration_s``, ``steps``, ``distance_m``, ``mean_speed`` (after the take-over),
@@ -42,6 +44,7 @@ class Config:
     gif: bool = True
     gif_fps: float = 10.0
     stack: str | None = None
+    terrain_adapt: bool = False
 
     @classmethod
     def quick(cls) -> Config:
@@ -79,9 +82,18 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     import matplotlib.pyplot as plt
 
     from sim.video import GifRecorder
-    from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK, simulate, stack_config, tracking_metrics
+    from srbd.closed_loop import (
+        WALK_RESIDUALS,
+        WALK_STACK,
+        WALK_TERRAIN,
+        simulate,
+        stack_config,
+        tracking_metrics,
+    )
 
     overrides = WALK_STACK + "," + WALK_RESIDUALS if config.stack is None else config.stack
+    if config.terrain_adapt:
+        overrides = overrides + "," + WALK_TERRAIN
     out = Path(out)  # the closed loop is deterministic: the seed is only recorded
     scfg = stack_config(overrides, speed=config.speed, residuals=config.residuals,
                         perception=config.perception)
