@@ -168,6 +168,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "run": {"steps": result.steps, "fell": result.fell, "time_to_fall_s": result.fall_time,
                 "note": "closed loop switched at the detected touchdown; the wrong switch is applied to the "
                         "estimator's data (replay of the recorded log)"},
+        "fell": result.fell,  # top level too, for the sweep's success rule
         "stack_overrides": overrides,
         "stack_config": scfg.to_dict(),
     }

@@ -126,6 +126,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
                 "duration_s": result.duration_s,
                 "note": "estimates replayed from the recorded samples with the online estimator's settings; "
                         + ("the run fell: the steps shown are those it took" if result.fell else "no fall")},
+        "fell": result.fell,  # top level too, for the sweep's success rule
         "stack_overrides": overrides,
         "stack_config": scfg.to_dict(),
     }
