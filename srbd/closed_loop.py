@@ -267,6 +267,12 @@ def record_walk(config, out: Path, desc: str, progress: bool = False, **fields):
     return result, stack, overrides
 
 
+def walk_record(result: ClosedLoopResult, stack, overrides: str) -> dict:
+    """Metrics every closed-loop experiment carries: ``fell`` (top level, the sweep's success rule), the
+    ``StackConfig`` overrides and the resolved ``stack_config``."""
+    return {"fell": result.fell, "stack_overrides": overrides, "stack_config": stack.config.to_dict()}
+
+
 def tracking_metrics(result: ClosedLoopResult, start_time: float) -> dict:
     """RMS / max tracking errors after the MPC took over against the reference (desired) state of the MPC
     cost: CoM position (reference path, height), pelvis roll/pitch/yaw (level), CoM velocity (the command);

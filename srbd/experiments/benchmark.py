@@ -484,7 +484,7 @@ def standing_loop(config: Config, seed: int, progress: bool) -> dict[str, Any]:
     from srbd.model import SrbdModel
     from srbd.params import SrbdParams
 
-    np.random.default_rng(seed)  # deterministic; the seed is recorded
+    # deterministic; the seed is recorded
     sim = CassieSim(dt=0.0005)
     try:
         sim.reset()
@@ -593,7 +593,7 @@ def stack_loop(config: Config, seed: int, progress: bool) -> dict[str, Any]:
     from srbd.closed_loop import make_sim, run_closed_loop
     from srbd.stack import ControllerStack, StackConfig
 
-    np.random.default_rng(seed)  # deterministic; the seed is recorded
+    # deterministic; the seed is recorded
     cfg = StackConfig(
         speed=config.loop_speed,
         mpc_rate=config.loop_mpc_hz,

@@ -95,13 +95,12 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     import matplotlib.pyplot as plt
 
     from estimation.analysis import replay
-    from srbd.closed_loop import record_walk
+    from srbd.closed_loop import record_walk, walk_record
     from srbd.experiments.residual_accuracy import nominal_matrices
 
     out = Path(out)  # the closed loop is deterministic: the seed is only recorded
     result, stack, overrides = record_walk(config, out, "mode_switch_error", progress=progress,
                                            residual_structure=config.structure)
-    scfg = stack.config
     L = result.log
     lifts = [(e[0], e[2]) for e in result.fsm_events if e[1] == "liftoff"]
     if len(lifts) < config.step:
@@ -168,9 +167,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "run": {"steps": result.steps, "fell": result.fell, "time_to_fall_s": result.fall_time,
                 "note": "closed loop switched at the detected touchdown; the wrong switch is applied to the "
                         "estimator's data (replay of the recorded log)"},
-        "fell": result.fell,  # top level too, for the sweep's success rule
-        "stack_overrides": overrides,
-        "stack_config": scfg.to_dict(),
+        **walk_record(result, stack, overrides),
     }
 
 

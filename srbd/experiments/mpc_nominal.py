@@ -78,7 +78,7 @@ def plot_tracking(result, start_time: float, path: Path, title: str) -> None:
 def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     from srbd.closed_loop import simulate, stack_config, tracking_metrics
 
-    np.random.default_rng(seed)  # the closed loop is deterministic; the seed is recorded
+    # the closed loop is deterministic; the seed is recorded
     out = Path(out)
     stack_cfg = stack_config(config.stack, speed=config.speed, mpc_rate=config.mpc_rate)
     result, stack, sim = simulate(stack_cfg, config.duration, log_dir=out / "log", progress=progress,

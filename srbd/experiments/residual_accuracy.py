@@ -76,7 +76,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     from tqdm import tqdm
 
     from estimation.analysis import prediction_error_summary, replay
-    from srbd.closed_loop import record_walk
+    from srbd.closed_loop import record_walk, walk_record
 
     out = Path(out)  # the closed loop is deterministic: the seed is only recorded
     result, stack, overrides = record_walk(config, out, "residual_accuracy", progress=progress)
@@ -147,9 +147,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "run": {"steps": steps, "fell": result.fell, "time_to_fall_s": result.fall_time,
                 "duration_s": result.duration_s, "residuals_fed_to_mpc": scfg.residuals,
                 "note": "figures use the steps this run took" + (" before it fell" if result.fell else "")},
-        "fell": result.fell,  # top level too, for the sweep's success rule
-        "stack_overrides": overrides,
-        "stack_config": scfg.to_dict(),
+        **walk_record(result, stack, overrides),
         "real_time_factor": result.real_time_factor,
     }
     return metrics

@@ -48,7 +48,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     import matplotlib.pyplot as plt
 
     from estimation.analysis import impact_mask, replay, residual_smoothness
-    from srbd.closed_loop import record_walk
+    from srbd.closed_loop import record_walk, walk_record
     from srbd.experiments.residual_accuracy import impact_indices, nominal_matrices, samples
 
     out = Path(out)  # the closed loop is deterministic: the seed is only recorded
@@ -126,9 +126,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
                 "duration_s": result.duration_s,
                 "note": "estimates replayed from the recorded samples with the online estimator's settings; "
                         + ("the run fell: the steps shown are those it took" if result.fell else "no fall")},
-        "fell": result.fell,  # top level too, for the sweep's success rule
-        "stack_overrides": overrides,
-        "stack_config": scfg.to_dict(),
+        **walk_record(result, stack, overrides),
     }
 
 

@@ -52,7 +52,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     from ocp.osc_stance import StandingConfig, StandingController
     from sim.cassie_sim import CassieSim
 
-    np.random.default_rng(seed)  # no randomness in this experiment; the seed is recorded
+    # no randomness in this experiment; the seed is recorded
     sim = CassieSim(dt=config.dt)
     sim.reset()
     ctrl = LowLevelController(RobotSpec.from_cassie(sim.cassie), OscConfig(cone=config.cone))

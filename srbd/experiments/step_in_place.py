@@ -59,7 +59,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     from ocp.osc_stance import FsmConfig, SteppingConfig, SteppingController, StepSchedule
     from sim.cassie_sim import CassieSim
 
-    np.random.default_rng(seed)  # deterministic run; the seed is recorded
+    # deterministic run; the seed is recorded
     sim = CassieSim(dt=config.dt)
     sim.reset()
     ctrl = LowLevelController(RobotSpec.from_cassie(sim.cassie),
