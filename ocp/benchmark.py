@@ -4,7 +4,10 @@
 0.5 m/s on the nonlinear SRBD (with random dense residuals, as an estimator would supply), through one
 ``SrbdMpc``, and reports the wall time of ``solve`` and how far the first-knot input is from a tight
 (tol 1e-9) Clarabel reference on the same QP. ``rebuild="solver"`` sets a new solver up on every step instead
-of updating it; ``rebuild="all"`` also rebuilds the CasADi transcription.
+of updating it (for OSQP: setup, factorization and a cold start on every step, what a wrapper without a
+persistent workspace does, e.g. Drake's stock ``OsqpSolver`` as dairlib's ``FastOsqpSolver`` notes
+describe it); ``rebuild="all"`` also rebuilds the CasADi transcription. ``osqp_warm_start=False`` keeps one
+OSQP workspace (data updated in place) but cold-starts its iterates on every solve.
 
     python -m ocp.benchmark            # a small table on stdout
 """
@@ -19,6 +22,7 @@ import numpy as np
 
 from ocp.config import MpcConfig
 from ocp.mpc import SrbdMpc
+from ocp.solvers import OsqpAdapter
 from srbd.model import SrbdModel
 from srbd.params import SrbdParams
 
@@ -79,10 +83,15 @@ def record_scenario(model: SrbdModel, config: MpcConfig, steps: int, seed: int =
 
 def mpc_latency(modes: int = 2, knots: int = 5, solver: str = "clarabel", cone: str = "soc",
                 repeats: int = 200, rebuild: str = "none", residual_structure: str = "dense", seed: int = 0,
-                params: SrbdParams | None = None, **config_changes: Any) -> dict[str, Any]:
+                params: SrbdParams | None = None, osqp_warm_start: bool = True,
+                **config_changes: Any) -> dict[str, Any]:
     """Latency of ``SrbdMpc.solve`` over ``repeats`` recorded steps (see the module docstring).
 
-    Returns ``median_ms``, ``p99_ms``, ``mean_ms`` (wall time of one step), ``median_cpu_ms``/``p99_cpu_ms``
+    ``osqp_warm_start=False`` (solver "osqp" only) replaces the MPC's OSQP adapter by one with
+    ``warm_starting=False`` (same eps, polishing and iteration limit): every solve starts from zero.
+
+    Returns ``median_ms``, ``p90_ms``, ``p99_ms``, ``mean_ms`` (wall time of one step), ``times_ms`` (every
+    step's wall time, in order), ``median_cpu_ms``/``p90_cpu_ms``/``p99_cpu_ms``
     (process CPU time of one step: the machine is shared, so wall time includes waiting for a core),
     ``refresh_ms`` and ``solver_ms``
     (medians of the parts), ``iterations`` (median) and ``max_iterations``, ``statuses`` (counts),
@@ -92,6 +101,9 @@ def mpc_latency(modes: int = 2, knots: int = 5, solver: str = "clarabel", cone: 
     """
     if rebuild not in ("none", "solver", "all"):
         raise ValueError(f"rebuild must be one of ('none', 'solver', 'all'), got {rebuild!r}")
+    if not osqp_warm_start and (solver != "osqp" or rebuild != "none"):
+        raise ValueError("osqp_warm_start=False needs solver='osqp' and rebuild='none' (a rebuilt OSQP "
+                         "solver starts cold anyway)")
     params = _cassie_params() if params is None else params
     model = SrbdModel(params)
     config = MpcConfig(n_modes=modes, knots_per_mode=knots, cone=cone, residual_structure=residual_structure,
@@ -99,6 +111,9 @@ def mpc_latency(modes: int = 2, knots: int = 5, solver: str = "clarabel", cone: 
     scenario = record_scenario(model, config, repeats, seed=seed)
     start = time.perf_counter()
     mpc = SrbdMpc(model, config, solver=solver, rebuild_solver=rebuild == "solver")
+    if not osqp_warm_start:
+        mpc.adapter = OsqpAdapter(mpc.qp.qp_data(), eps=config.osqp_eps, polishing=config.osqp_polishing,
+                                  max_iter=config.osqp_max_iter, warm_starting=False)
     build_s = time.perf_counter() - start
     reference = SrbdMpc(model, config.replace(clarabel_tol=1e-9, max_iter=200), solver="clarabel")
     for kwargs in scenario[:5]:  # warm up caches and allocators
@@ -127,9 +142,11 @@ def mpc_latency(modes: int = 2, knots: int = 5, solver: str = "clarabel", cone: 
     return {
         "modes": modes, "knots": knots, "solver": solver, "cone": cone, "rebuild": rebuild,
         "residual_structure": residual_structure, "repeats": repeats,
-        "median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)),
-        "mean_ms": float(ms.mean()),
-        "median_cpu_ms": float(np.median(cpu) * 1e3), "p99_cpu_ms": float(np.percentile(cpu, 99) * 1e3),
+        "osqp_warm_start": bool(osqp_warm_start),
+        "median_ms": float(np.median(ms)), "p90_ms": float(np.percentile(ms, 90)),
+        "p99_ms": float(np.percentile(ms, 99)), "mean_ms": float(ms.mean()), "times_ms": ms.tolist(),
+        "median_cpu_ms": float(np.median(cpu) * 1e3), "p90_cpu_ms": float(np.percentile(cpu, 90) * 1e3),
+        "p99_cpu_ms": float(np.percentile(cpu, 99) * 1e3), "cpu_ms": (np.array(cpu) * 1e3).tolist(),
         "refresh_ms": float(np.median(refresh) * 1e3), "solver_ms": float(np.median(solver_times) * 1e3),
         "iterations": float(np.median(iters)), "max_iterations": int(np.max(iters)), "statuses": statuses,
         "force_err_N": float(np.median(force_err)) if force_err else float("nan"),
@@ -148,17 +165,30 @@ def main() -> None:  # pragma: no cover - a convenience table
             dict(solver="clarabel", cone="soc", residual_structure="sparse"),
             dict(solver="clarabel", cone="pyramid"),
             dict(solver="osqp", cone="pyramid"),
+            dict(solver="osqp", cone="pyramid", osqp_warm_start=False),
+            dict(solver="osqp", cone="pyramid", rebuild="solver"),
             dict(solver="osqp", cone="pyramid", osqp_eps=1e-3, osqp_polishing=False),
             dict(solver="clarabel", cone="soc", rebuild="solver"),
             dict(solver="clarabel", cone="soc", rebuild="all"),
         ):
             r = mpc_latency(modes, knots, repeats=10 if kwargs.get("rebuild") == "all" else 100, **kwargs)
             rows.append(r)
-            print(f"{modes}x{knots} {kwargs}: median {r['median_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms, "
+            print(f"{modes}x{knots} {kwargs}: median {r['median_ms']:.2f} ms, p90 {r['p90_ms']:.2f} ms, "
+                  f"p99 {r['p99_ms']:.2f} ms, "
                   f"cpu median {r['median_cpu_ms']:.2f} ms p99 {r['p99_cpu_ms']:.2f} ms, "
                   f"refresh {r['refresh_ms']:.3f} ms, iters {r['iterations']:.0f}, "
                   f"|du0| {r['force_err_N']:.2e} N (max {r['force_err_max_N']:.2e}), {r['statuses']}",
                   flush=True)
+        here = [r for r in rows if (r["modes"], r["knots"]) == (modes, knots)]
+        base = next(r for r in here if r["solver"] == "clarabel" and r["cone"] == "pyramid"
+                    and r["rebuild"] == "none")
+        for r in here:
+            if r["solver"] == "osqp":
+                kind = ("fresh setup" if r["rebuild"] == "solver"
+                        else "warm" if r["osqp_warm_start"] else "cold")
+                eps = r["config"]["osqp_eps"]
+                print(f"{modes}x{knots} speed-up of Clarabel (pyramid, same QP) vs OSQP eps {eps:g} {kind}: "
+                      f"{r['median_ms'] / base['median_ms']:.2f}x (medians, not interleaved)", flush=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -130,14 +130,18 @@ def _osqp_status(raw: str) -> str:
 class OsqpAdapter:
     """OSQP (ADMM) on ``data`` in its ``l ≤ A w ≤ u`` form (no second-order cones: use the pyramid).
 
-    osqp 1.x settings: ``eps_abs = eps_rel = eps``, ``polishing``, ``max_iter``, warm starting on. ``update``
-    checks the lengths itself, since OSQP only prints an error on a wrong length and keeps the old data.
+    osqp 1.x settings: ``eps_abs = eps_rel = eps``, ``polishing``, ``max_iter``, ``warm_starting`` (default
+    on: each solve starts from the previous solution; off: OSQP's ``osqp_solve`` cold-starts x, z, y at zero
+    on every solve, as a freshly set-up solver does, while keeping the factorization and the last adapted
+    rho).
+    ``update`` checks the lengths itself, since OSQP only prints an error on a wrong length and keeps the old
+    data.
     """
 
     name = "osqp"
 
     def __init__(self, data: QpData, eps: float = 1e-7, polishing: bool = True, max_iter: int = 20000,
-                 time_limit: float = 0.0):
+                 time_limit: float = 0.0, warm_starting: bool = True):
         import osqp
 
         self._osqp = osqp
@@ -145,8 +149,9 @@ class OsqpAdapter:
         self._cones = data.cones
         self.nnz_A = data.A.nnz
         self.n, self.m = data.n, data.m
+        self.warm_starting = bool(warm_starting)
         settings = dict(eps_abs=eps, eps_rel=eps, polishing=polishing, max_iter=int(max_iter), verbose=False,
-                        warm_starting=True)
+                        warm_starting=bool(warm_starting))
         if time_limit > 0:
             settings["time_limit"] = float(time_limit)
         self.solver = osqp.OSQP()

@@ -66,14 +66,27 @@ def test_mpc_section(record):
             for name in bench.MPC_REBUILD:
                 assert _finite(mpc["rows"][f"{m}x{k}/{name}"]["median_ms"])
                 assert _finite(mpc["rebuild"][f"{m}x{k}/{name}"]["slowdown_wall"])
-            for structure, (cla, osq) in bench.SAME_QP_PAIRS.items():
-                s = mpc["same_qp"][f"{m}x{k}/{structure}"]
+            for key, (cla, osq, start) in bench.SAME_QP_PAIRS.items():
+                s = mpc["same_qp"][f"{m}x{k}/{key}"]  # quick horizon 2x5 is a target horizon: all pairs
                 a, b = mpc["rows"][f"{m}x{k}/{cla}"], mpc["rows"][f"{m}x{k}/{osq}"]
                 ratios = np.array(b["round_median_ms"]) / np.array(a["round_median_ms"])
                 assert s["speedup_wall"] == pytest.approx(float(np.median(ratios)))
                 assert s["force_diff_bound_N"] == pytest.approx(a["force_err_max_N"] + b["force_err_max_N"])
                 # same QP: same sizes, and the OSQP path really ran on the pyramid
                 assert (a["n"], a["m"], a["nnz_A"]) == (b["n"], b["m"], b["nnz_A"]) and b["cone"] == "pyramid"
+                assert s["osqp_start"] == start
+                if start != "fresh setup":  # a rebuilt solver starts cold whatever the warm-start flag
+                    assert b["osqp_warm_start"] == (start == "warm")
+                assert b["rebuild"] == ("solver" if start == "fresh setup" else "none")
+                # every OSQP variant at eps 1e-7 + polishing lands on Clarabel's solution: the stated
+                # "same solution" tolerance, first-knot force against the tight Clarabel reference
+                assert b["statuses"] == {"solved": b["repeats"]}, (osq, b["statuses"])
+                assert b["force_err_max_N"] <= bench.SAME_SOLUTION_N and s["force_diff_bound_N"] <= 2.0
+            for name in bench.MPC_METHODS:  # pooled p90 recomputed from the pooled samples
+                r = mpc["rows"][f"{m}x{k}/{name}"]
+                assert len(r["times_ms"]) == r["repeats"]
+                assert r["p90_ms"] == pytest.approx(float(np.percentile(r["times_ms"], 90)))
+                assert min(r["times_ms"]) <= r["median_ms"] <= r["p90_ms"] <= max(r["times_ms"])
             # the sparse residual pattern has fewer non-zeros than the dense one
             assert (
                 mpc["rows"][f"{m}x{k}/clarabel_soc_sparse"]["nnz_A"]
@@ -146,7 +159,8 @@ def test_targets_table(record):
         limit = float(limit)
         assert r["met"] == (r["value"] <= limit if op == "<=" else r["value"] >= limit), r
     assert m["targets_total"] == sum(r["met"] is not None for r in rows)
-    for header in ("## Figures vs DESIGN §6 targets", "## MPC step latency", "## Closed loop"):
+    for header in ("## Figures vs DESIGN §6 targets", "## MPC step latency", "## Closed loop",
+                   "## Clarabel vs OSQP eps 1e-7 + polishing, same pyramid QP"):
         assert header in text
 
 

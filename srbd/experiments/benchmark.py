@@ -41,6 +41,22 @@ MPC_METHODS: dict[str, dict[str, Any]] = {
     "osqp_1e-7_sparse": dict(
         solver="osqp", cone="pyramid", residual_structure="sparse", osqp_eps=1e-7, osqp_polishing=True
     ),
+    "osqp_1e-7_cold_dense": dict(
+        solver="osqp",
+        cone="pyramid",
+        residual_structure="dense",
+        osqp_eps=1e-7,
+        osqp_polishing=True,
+        osqp_warm_start=False,
+    ),
+    "osqp_1e-7_cold_sparse": dict(
+        solver="osqp",
+        cone="pyramid",
+        residual_structure="sparse",
+        osqp_eps=1e-7,
+        osqp_polishing=True,
+        osqp_warm_start=False,
+    ),
     "osqp_default_dense": dict(
         solver="osqp", cone="pyramid", residual_structure="dense", osqp_eps=1e-3, osqp_polishing=False
     ),
@@ -53,11 +69,29 @@ MPC_REBUILD: dict[str, dict[str, Any]] = {
     "clarabel_soc_dense_rebuild_all": dict(
         solver="clarabel", cone="soc", residual_structure="dense", rebuild="all"
     ),
+    # a new OSQP workspace on every solve (setup, factorization, cold start), as a wrapper without a
+    # persistent workspace does (Drake's stock OsqpSolver, per dairlib's FastOsqpSolver notes)
+    "osqp_1e-7_dense_rebuild_solver": dict(
+        solver="osqp", cone="pyramid", residual_structure="dense", osqp_eps=1e-7, osqp_polishing=True,
+        rebuild="solver",
+    ),
 }
-#: Same-QP comparisons (Clarabel vs OSQP at eps 1e-7 + polishing, both on the pyramid QP).
+#: The updated (not rebuilt) method each rebuild variant is compared with (slowdown = rebuild / update).
+MPC_REBUILD_BASE = {
+    "clarabel_soc_dense_rebuild_solver": "clarabel_soc_dense",
+    "clarabel_soc_dense_rebuild_all": "clarabel_soc_dense",
+    "osqp_1e-7_dense_rebuild_solver": "osqp_1e-7_dense",
+}
+#: Same-QP comparisons (Clarabel vs OSQP at eps 1e-7 + polishing, both on the pyramid QP): key ->
+#: (Clarabel method, OSQP method, how OSQP starts). OSQP warm: one workspace, each solve starts from the last
+#: solution; cold: same workspace, iterates reset to zero on every solve (``warm_starting=False``); fresh
+#: setup: a new workspace per solve (only where the rebuild rows run, the DESIGN target horizons).
 SAME_QP_PAIRS = {
-    "dense": ("clarabel_pyramid_dense", "osqp_1e-7_dense"),
-    "sparse": ("clarabel_pyramid_sparse", "osqp_1e-7_sparse"),
+    "dense": ("clarabel_pyramid_dense", "osqp_1e-7_dense", "warm"),
+    "sparse": ("clarabel_pyramid_sparse", "osqp_1e-7_sparse", "warm"),
+    "dense_cold": ("clarabel_pyramid_dense", "osqp_1e-7_cold_dense", "cold"),
+    "sparse_cold": ("clarabel_pyramid_sparse", "osqp_1e-7_cold_sparse", "cold"),
+    "dense_fresh_setup": ("clarabel_pyramid_dense", "osqp_1e-7_dense_rebuild_solver", "fresh setup"),
 }
 #: DESIGN §6 MPC latency targets (ms, median, one core) by horizon (modes, knots).
 MPC_TARGET_MS = {(2, 5): 2.0, (2, 10): 4.0}
@@ -229,7 +263,8 @@ def _rotated(items: list, k: int) -> list:
 # MPC
 # ---------------------------------------------------------------------------------------------------------
 def _pool_mpc(calls: list[dict]) -> dict[str, Any]:
-    """Pool the per-round results of one (horizon, method): medians of the round medians, worst p99."""
+    """Pool the per-round results of one (horizon, method): medians of the round medians, p90 over all
+    samples of all rounds, worst round's p99."""
     first = calls[0]
     statuses: dict[str, int] = {}
     for c in calls:
@@ -247,9 +282,11 @@ def _pool_mpc(calls: list[dict]) -> dict[str, Any]:
         "rounds": len(calls),
         "repeats": int(sum(c["repeats"] for c in calls)),
         "median_ms": med("median_ms"),
+        "p90_ms": _pooled_percentile(calls, "times_ms", "p90_ms", 90),
         "p99_ms": float(max(c["p99_ms"] for c in calls)),
         "best_round_median_ms": float(min(c["median_ms"] for c in calls)),
         "median_cpu_ms": med("median_cpu_ms"),
+        "p90_cpu_ms": _pooled_percentile(calls, "cpu_ms", "p90_cpu_ms", 90),
         "p99_cpu_ms": float(max(c["p99_cpu_ms"] for c in calls)),
         "refresh_ms": med("refresh_ms"),
         "solver_ms": med("solver_ms"),
@@ -265,7 +302,17 @@ def _pool_mpc(calls: list[dict]) -> dict[str, Any]:
         "build_s": med("build_s"),
         "round_median_ms": [c["median_ms"] for c in calls],
         "round_median_cpu_ms": [c["median_cpu_ms"] for c in calls],
+        "osqp_warm_start": bool(first.get("osqp_warm_start", True)),
+        "times_ms": [t for c in calls for t in c.get("times_ms", [])],
     }
+
+
+def _pooled_percentile(calls: list[dict], samples: str, fallback: str, q: float) -> float:
+    """Percentile ``q`` over every round's samples pooled (key ``samples``); where a round has no samples,
+    the worst round's ``fallback`` figure."""
+    if all(samples in c for c in calls):
+        return float(np.percentile(np.concatenate([c[samples] for c in calls]), q))
+    return float(max(c.get(fallback, c["p99_ms"]) for c in calls))
 
 
 def bench_mpc(config: Config, seed: int, progress: bool) -> dict[str, Any]:
@@ -300,7 +347,9 @@ def bench_mpc(config: Config, seed: int, progress: bool) -> dict[str, Any]:
 
     same_qp = {}
     for m, k in horizons:
-        for structure, (cla, osq) in SAME_QP_PAIRS.items():
+        for structure, (cla, osq, start) in SAME_QP_PAIRS.items():
+            if ((m, k), osq) not in calls:  # the fresh-setup rows run at the target horizons only
+                continue
             a, b = calls[((m, k), cla)], calls[((m, k), osq)]
             ratios = [rb["median_ms"] / ra["median_ms"] for ra, rb in zip(a, b)]
             ratios_cpu = [rb["median_cpu_ms"] / ra["median_cpu_ms"] for ra, rb in zip(a, b)]
@@ -308,6 +357,7 @@ def bench_mpc(config: Config, seed: int, progress: bool) -> dict[str, Any]:
             same_qp[f"{m}x{k}/{structure}"] = {
                 "clarabel": cla,
                 "osqp": osq,
+                "osqp_start": start,
                 "speedup_wall": float(np.median(ratios)),
                 "speedup_cpu": float(np.median(ratios_cpu)),
                 "round_speedups_wall": ratios,
@@ -316,12 +366,13 @@ def bench_mpc(config: Config, seed: int, progress: bool) -> dict[str, Any]:
             }
     rebuild = {}
     for m, k in horizons:
-        base = calls[((m, k), "clarabel_soc_dense")]
         for name in MPC_REBUILD:
             if ((m, k), name) not in calls:
                 continue
+            base = calls[((m, k), MPC_REBUILD_BASE[name])]
             other = calls[((m, k), name)]
             rebuild[f"{m}x{k}/{name}"] = {
+                "base": MPC_REBUILD_BASE[name],
                 "slowdown_wall": float(
                     np.median([o["median_ms"] / b["median_ms"] for b, o in zip(base, other)])
                 ),
@@ -763,14 +814,16 @@ def targets(mpc: dict, est: dict, sim: dict, perc: dict, loop: dict) -> list[dic
                 )
             )
             rows.append(_row("mpc", f"{m}x{k} {name} wall p99", r["p99_ms"], "ms", "—", None))
-        for structure in SAME_QP_PAIRS:
-            s = mpc["same_qp"].get(f"{m}x{k}/{structure}")
+        for key in SAME_QP_PAIRS:
+            s = mpc["same_qp"].get(f"{m}x{k}/{key}")
             if s is None:
                 continue
+            structure = "sparse" if "sparse" in s["clarabel"] else "dense"
+            start = s["osqp_start"]
             rows.append(
                 _row(
                     "mpc",
-                    f"{m}x{k} {structure} speed-up vs OSQP 1e-7 (same pyramid QP, wall)",
+                    f"{m}x{k} {structure} speed-up vs OSQP 1e-7 {start} (same pyramid QP, wall)",
                     s["speedup_wall"],
                     "x",
                     ">= 2",
@@ -780,7 +833,7 @@ def targets(mpc: dict, est: dict, sim: dict, perc: dict, loop: dict) -> list[dic
             rows.append(
                 _row(
                     "mpc",
-                    f"{m}x{k} {structure} speed-up vs OSQP 1e-7 (CPU)",
+                    f"{m}x{k} {structure} speed-up vs OSQP 1e-7 {start} (CPU)",
                     s["speedup_cpu"],
                     "x",
                     ">= 2",
@@ -790,7 +843,7 @@ def targets(mpc: dict, est: dict, sim: dict, perc: dict, loop: dict) -> list[dic
             rows.append(
                 _row(
                     "mpc",
-                    f"{m}x{k} {structure} |f0 Clarabel - f0 OSQP 1e-7| bound (max)",
+                    f"{m}x{k} {structure} |f0 Clarabel - f0 OSQP 1e-7 {start}| bound (max)",
                     s["force_diff_bound_N"],
                     "N",
                     f"<= {SAME_SOLUTION_N:g} (same solution)",
@@ -975,19 +1028,21 @@ def markdown(metrics: dict) -> str:
         "median = median of round medians; p99 = worst round's p99; force err = first-knot |f - f_ref| vs "
         "Clarabel tol 1e-9 on the same QP (median / max)",
         "",
-        "| horizon | method | n | m | nnz(A) | wall med ms | wall p99 ms | CPU med ms | CPU p99 ms "
-        "| refresh ms "
+        "| horizon | method | n | m | nnz(A) | wall med ms | wall p90 ms | wall p99 ms | CPU med ms "
+        "| CPU p99 ms | refresh ms "
         "| iters | force err N (med/max) | statuses |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for key, r in metrics["mpc"]["rows"].items():
         h, name = key.split("/", 1)
         lines.append(
             f"| {h} | {name} | {r['n']} | {r['m']} | {r['nnz_A']} | {_fmt(r['median_ms'])} | "
-            f"{_fmt(r['p99_ms'])} | {_fmt(r['median_cpu_ms'])} | {_fmt(r['p99_cpu_ms'])} | "
+            f"{_fmt(r.get('p90_ms'))} | {_fmt(r['p99_ms'])} | {_fmt(r['median_cpu_ms'])} | "
+            f"{_fmt(r['p99_cpu_ms'])} | "
             f"{_fmt(r['refresh_ms'])} | {r['iterations']:.0f} | {_fmt(r['force_err_N'])} / "
             f"{_fmt(r['force_err_max_N'])} | {r['statuses']} |"
         )
+    lines += _same_qp_md(metrics["mpc"])
     loops = metrics["closed_loop"]
     lines += _loop_md(loops["primary"])
     if (
@@ -996,6 +1051,36 @@ def markdown(metrics: dict) -> str:
     ):
         lines += _loop_md(loops["standing"])
     return "\n".join(lines) + "\n"
+
+
+def _same_qp_md(mpc: dict) -> list[str]:
+    """Clarabel vs OSQP (eps 1e-7, polishing) on the same pyramid QP at every horizon: OSQP warm-started,
+    cold-started, and (target horizons) set up afresh on every solve."""
+    lines = [
+        "",
+        "## Clarabel vs OSQP eps 1e-7 + polishing, same pyramid QP",
+        "",
+        "OSQP warm: one workspace, each solve starts from the previous solution; cold: same workspace, "
+        "iterates reset to zero before every solve (`warm_starting=False`); fresh setup: a new workspace "
+        "per solve (setup + factorization + cold start, as a wrapper without a persistent workspace does; "
+        "target horizons only). speed-up = OSQP median / Clarabel median within each interleaved round, "
+        "median over rounds (wall); force err = max first-knot |f - f_ref| vs Clarabel tol 1e-9.",
+        "",
+        "| horizon | residuals | OSQP start | Clarabel med / p90 ms | iters | force err N (max) "
+        "| OSQP med / p90 ms | iters | force err N (max) | statuses | speed-up wall | speed-up CPU |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|",
+    ]
+    for key, s in mpc["same_qp"].items():
+        h = key.split("/", 1)[0]
+        a, b = mpc["rows"][f"{h}/{s['clarabel']}"], mpc["rows"][f"{h}/{s['osqp']}"]
+        structure = "sparse" if "sparse" in s["clarabel"] else "dense"
+        lines.append(
+            f"| {h} | {structure} | {s['osqp_start']} | {_fmt(a['median_ms'])} / {_fmt(a.get('p90_ms'))} | "
+            f"{a['iterations']:.0f} | {_fmt(a['force_err_max_N'])} | {_fmt(b['median_ms'])} / "
+            f"{_fmt(b.get('p90_ms'))} | {b['iterations']:.0f} | {_fmt(b['force_err_max_N'])} | "
+            f"{b['statuses']} | {_fmt(s['speedup_wall'])} | {_fmt(s['speedup_cpu'])} |"
+        )
+    return lines
 
 
 def _loop_md(loop: dict) -> list[str]:
