@@ -20,8 +20,11 @@ One QP per tick over ``z = [v̇ (nv), λ_c (3 per active contact point), λ_loop
 
 Solver, exact at every tick: (1) the equality-constrained QP by one dense KKT solve (the fast path); (2) if
 its contact forces leave the pyramid or its torques leave the limits, the inequality QP by the dual active-set
-method of Goldfarb & Idnani, started from (1) (exact; a few KKT-sized solves); (3) Clarabel if (2) does not
-finish in ``active_set_iterations`` or ``cone="soc"``. The path taken is counted in :class:`OscStats`.
+method of Goldfarb & Idnani, started from (1) (exact; a few KKT-sized solves) — with ``warm_start`` (default)
+first one KKT solve with the previous tick's active set as equalities, kept when it satisfies the optimality
+conditions (primal feasible, multipliers >= 0: the unique optimum; consecutive ticks mostly share the active
+set); (3) Clarabel if (2) does not finish in ``active_set_iterations`` or ``cone="soc"``. The path taken is
+counted in :class:`OscStats`.
 
 Stance force (``OscConfig.stance_force``):
 
@@ -72,6 +75,7 @@ import numpy as np
 import pinocchio as pin
 import scipy.linalg
 import scipy.sparse as sp
+from scipy.linalg.lapack import dgesv as _dgesv
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -221,6 +225,7 @@ class OscConfig:
     constraint_basis: str = "analytic"
     fallback: bool = True
     active_set_iterations: int = 40
+    warm_start: bool = True
     # impact-invariant projection (Yang & Posa 2021)
     impact_invariant: bool = False
     impact_window: float = 0.05
@@ -295,6 +300,17 @@ class OscStats:
 # ----------------------------------------------------------------------------------------------------------
 
 
+def _lu_solve(K, rhs):
+    """``K⁻¹ rhs`` by LAPACK ``gesv`` (partial-pivoting LU, what ``numpy.linalg.solve`` calls, without its
+    wrapper overhead); raises ``numpy.linalg.LinAlgError`` when ``K`` is exactly singular."""
+    _, _, x, info = _dgesv(K, rhs)
+    if info > 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    if info < 0:
+        raise ValueError(f"gesv: illegal argument {-info}")
+    return x
+
+
 @dataclass
 class QpSolution:
     """Solution of one OSC QP: accelerations, contact point forces (k, 3), loop forces, torques, path used."""
@@ -320,6 +336,9 @@ class WholeBodyQp:
 
     def __init__(self, config: OscConfig):
         self.config = config
+        self._ineq_cache: dict = {}
+        self._warm: tuple | None = None  # (structure key, active rows of G) of the last active-set solve
+        self.warm_hits = 0  # active-set solves settled by the previous tick's active set
 
     def solve(self, M, h, S, Jc, dc, Jl, dl, tasks, tau_limit, force_rows=(), fixed_tau=None,
               force_scale=100.0, basis=None) -> QpSolution:
@@ -329,82 +348,128 @@ class WholeBodyQp:
         n = nv + nc + nl + na
         iv, ic = slice(0, nv), slice(nv, nv + nc)
         il, it = slice(nv + nc, nv + nc + nl), slice(nv + nc + nl, n)
+        has_fixed = fixed_tau is not None and len(fixed_tau[0])
 
-        # --- cost ---
-        H = np.zeros((n, n))
-        g = np.zeros(n)
+        # --- equality rows: dynamics + rank-reduced constraint rows + fixed torques (m rows) ---
+        nrow = Jc.shape[0] + Jl.shape[0]
+        if nrow:
+            Jall = np.concatenate([Jc, Jl]) if nc and nl else (Jc if nc else Jl)
+            dall = np.concatenate([dc, dl]) if nc and nl else (dc if nc else dl)
+            if basis is None:  # orthonormal basis of the row space, rank from the singular values
+                U, s, _ = np.linalg.svd(Jall, full_matrices=False)
+                r = int(np.sum(s > cfg.rank_tol * max(s[0], 1.0)))
+                Ut = U[:, :r].T
+            else:  # caller-supplied independent combinations of the rows (r, rows)
+                Ut = basis
+                r = Ut.shape[0]
+        else:
+            r = 0
+        nfix = len(fixed_tau[0]) if has_fixed else 0
+        m = nv + r + nfix
+
+        # --- KKT matrix [[H, Aᵀ], [A, 0]] assembled in place ---
+        K = np.zeros((n + m, n + m))
+        rhs = np.zeros(n + m)
+        H = K[:n, :n]
         if tasks:  # one product for all task rows: Σ w JᵀJ = Jᵀ diag(w) J
-            Jt = np.vstack([J for J, _, _ in tasks])
+            Jt = np.concatenate([J for J, _, _ in tasks])
             at = np.concatenate([a for _, a, _ in tasks])
             wt = np.concatenate([np.full(len(a), w) for _, a, w in tasks])
             WJ = Jt * wt[:, None]
             H[iv, iv] = Jt.T @ WJ
-            g[iv] = -(WJ.T @ at)
+            rhs[iv] = WJ.T @ at
         for G, b, w in force_rows:
             H[ic, ic] += w * (G.T @ G)
-            g[ic] -= w * (G.T @ b)
-        d = np.concatenate([np.full(nv, cfg.reg_vdot), np.full(nc, cfg.reg_force), np.full(nl, cfg.reg_loop),
-                            np.full(na, cfg.reg_torque)])
-        H[np.diag_indices(n)] += d
-
-        # --- equalities: dynamics + rank-reduced constraint rows + fixed torques ---
-        Jall = np.vstack([Jc, Jl])
-        dall = np.concatenate([dc, dl])
-        rows = [np.hstack([M, -Jc.T, -Jl.T, -S])]
-        rhs = [-h]
-        if Jall.shape[0]:
-            if basis is None:  # orthonormal basis of the row space, rank from the singular values
-                U, s, _ = np.linalg.svd(Jall, full_matrices=False)
-                r = int(np.sum(s > cfg.rank_tol * max(s[0], 1.0)))
-                Ur = U[:, :r]
-            else:  # caller-supplied independent combinations of the rows (r, rows)
-                Ur = basis.T
-                r = Ur.shape[1]
-            A_c = np.zeros((r, n))
-            A_c[:, iv] = Ur.T @ Jall
-            rows.append(A_c)
-            rhs.append(Ur.T @ dall)
-        if fixed_tau is not None and len(fixed_tau[0]):
+            rhs[ic] += w * (G.T @ b)
+        d = np.empty(n)
+        d[iv], d[ic], d[il], d[it] = cfg.reg_vdot, cfg.reg_force, cfg.reg_loop, cfg.reg_torque
+        diag = np.arange(n)
+        H[diag, diag] += d
+        A = K[n:, :n]
+        A[:nv, iv] = M
+        A[:nv, ic] = -Jc.T
+        A[:nv, il] = -Jl.T
+        A[:nv, it] = -S
+        rhs[n:n + nv] = -h
+        if r:
+            A[nv:nv + r, iv] = Ut @ Jall
+            rhs[n + nv:n + nv + r] = Ut @ dall
+        if nfix:
             idx, val = fixed_tau
-            A_t = np.zeros((len(idx), n))
-            A_t[np.arange(len(idx)), nv + nc + nl + np.asarray(idx)] = 1.0
-            rows.append(A_t)
-            rhs.append(np.asarray(val, dtype=float))
-        A = np.vstack(rows)
-        b = np.concatenate(rhs)
-        m = A.shape[0]
+            A[nv + r + np.arange(nfix), nv + nc + nl + np.asarray(idx)] = 1.0
+            rhs[n + nv + r:] = np.asarray(val, dtype=float)
+        K[:n, n:] = A.T
+        g = -rhs[:n]
+        b = rhs[n:]
 
         # --- fast path: one KKT solve ---
-        K = np.zeros((n + m, n + m))
-        K[:n, :n] = H
-        K[:n, n:] = A.T
-        K[n:, :n] = A
-        sol = np.linalg.solve(K, np.concatenate([-g, b]))
+        sol = _lu_solve(K, rhs)
         z = sol[:n]
         if self._feasible(z[ic], z[it], tau_limit, fixed_tau):
+            self._warm = None
             return self._unpack(z, iv, ic, il, it, "kkt", True)
         if not cfg.fallback:
             return self._unpack(z, iv, ic, il, it, "kkt-infeasible", False)
         if cfg.cone == "pyramid" and cfg.active_set_iterations > 0:
-            G, hg = self._inequalities(n, nv, nc, nl, na, tau_limit, fixed_tau)
+            G, hg, norms, key = self._inequalities(n, nv, nc, nl, na, tau_limit, fixed_tau)
+            H, A = K[:n, :n], K[n:, :n]
+            if cfg.warm_start and self._warm is not None and self._warm[0] == key:
+                z_w = self._verify_active(K, rhs, G, hg, norms, self._warm[1])
+                if z_w is not None:
+                    self.warm_hits += 1
+                    return self._unpack(z_w, iv, ic, il, it, "active-set", True)
             try:
-                z_as = self._active_set(H, g, A, b, G, hg, z)
+                res = self._active_set(H, g, A, b, G, hg, z)
             except np.linalg.LinAlgError:  # numerically dependent active rows: let Clarabel decide
-                z_as = None
-            if z_as is not None:
+                res = None
+            if res is not None:
+                z_as, active = res
+                self._warm = (key, np.array(sorted(active), dtype=int))
                 return self._unpack(z_as, iv, ic, il, it, "active-set", True)
-        return self._clarabel(H, g, A, b, n, nv, nc, nl, na, tau_limit, fixed_tau, force_scale, z,
-                              (iv, ic, il, it))
+        self._warm = None
+        return self._clarabel(np.array(K[:n, :n]), g, np.array(K[n:, :n]), b, n, nv, nc, nl, na, tau_limit,
+                              fixed_tau, force_scale, z, (iv, ic, il, it))
+
+    def _verify_active(self, K, rhs, G, hg, norms, active, tol=1e-9):
+        """The optimum if the inequality rows ``active`` (indices into ``G``) are exactly the active set:
+        solve the KKT system with them as equalities and check the optimality conditions (every inequality
+        satisfied, every active multiplier >= 0; sufficient for the strictly convex QP, whose optimum is
+        unique). Returns None when they fail (the cold active-set solve then decides)."""
+        nk = K.shape[0]
+        n = G.shape[1]
+        k = len(active)
+        Kw = np.zeros((nk + k, nk + k))
+        Kw[:nk, :nk] = K
+        Ga = G[active]
+        Kw[nk:, :n] = Ga
+        Kw[:n, nk:] = Ga.T
+        try:
+            sol = _lu_solve(Kw, np.concatenate([rhs, hg[active]]))
+        except np.linalg.LinAlgError:
+            return None
+        z, mult = sol[:n], sol[nk:]
+        if not np.all(np.isfinite(sol)):
+            return None
+        if np.any(mult < -tol) or np.any((G @ z - hg) > tol * norms):
+            return None
+        return z
 
     def _inequalities(self, n, nv, nc, nl, na, tau_limit, fixed_tau):
-        """Rows ``G z <= h``: friction pyramid (4 per point), minimum normal force, free torque limits."""
+        """Rows ``G z <= h``: friction pyramid (4 per point), minimum normal force, free torque limits; their
+        row norms and the structure key they were built for (cached per key: they depend only on the problem
+        structure)."""
         cfg = self.config
-        mu = cfg.friction / np.sqrt(2.0)
-        k = nc // 3
         free = np.ones(na, bool)
         if fixed_tau is not None and len(fixed_tau[0]):
             free[np.asarray(fixed_tau[0])] = False
         fi = np.flatnonzero(free)
+        lim = np.asarray(tau_limit, float)[fi]
+        key = (n, nv, nc, nl, na, tuple(fi), tuple(lim), cfg.friction, cfg.min_normal_force)
+        cached = self._ineq_cache.get(key)
+        if cached is not None:
+            return (*cached, key)
+        mu = cfg.friction / np.sqrt(2.0)
+        k = nc // 3
         G = np.zeros((5 * k + 2 * len(fi), n))
         h = np.zeros(G.shape[0])
         r = 0
@@ -417,14 +482,19 @@ class WholeBodyQp:
             G[r, cz] = -1.0
             h[r] = -cfg.min_normal_force
             r += 1
-        lim = np.asarray(tau_limit, float)[fi]
         cols = nv + nc + nl + fi
         G[r + np.arange(len(fi)), cols] = 1.0
         h[r:r + len(fi)] = lim
         r += len(fi)
         G[r + np.arange(len(fi)), cols] = -1.0
         h[r:r + len(fi)] = lim
-        return G, h
+        norms = np.linalg.norm(G, axis=1)
+        for a in (G, h, norms):
+            a.flags.writeable = False
+        if len(self._ineq_cache) > 64:
+            self._ineq_cache.clear()
+        self._ineq_cache[key] = (G, h, norms)
+        return G, h, norms, key
 
     def _active_set(self, H, g, A, b, G, h, z, tol=1e-9):
         """Exact solve of ``min ½zᵀHz + gᵀz, A z = b, G z <= h`` by the dual active-set method of Goldfarb
@@ -432,8 +502,8 @@ class WholeBodyQp:
 
         The equalities are eliminated with a null-space basis (QR of ``Aᵀ``); each iteration adds the most
         violated inequality, taking partial steps that drop constraints whose multiplier would turn
-        negative. Returns the optimum, or None (infeasible, or more than ``active_set_iterations`` additions;
-        Clarabel then solves the QP).
+        negative. Returns the optimum and its active set (row indices of ``G``), or None (infeasible, or more
+        than ``active_set_iterations`` additions; Clarabel then solves the QP).
         """
         m = A.shape[0]
         Q, R = np.linalg.qr(A.T, mode="complete")
@@ -456,7 +526,7 @@ class WholeBodyQp:
             slack = C @ y - d
             p = int(np.argmin(slack))
             if slack[p] >= -tol:
-                return z0 + N @ y
+                return z0 + N @ y, active
             up = 0.0
             for _inner in range(len(d) + 1):
                 cp = C[p]
@@ -497,21 +567,20 @@ class WholeBodyQp:
 
     def _feasible(self, lam, tau, tau_limit, fixed_tau, tol=1e-9) -> bool:
         cfg = self.config
-        f = lam.reshape(-1, 3)
-        mu = cfg.friction / np.sqrt(2.0) if cfg.cone == "pyramid" else cfg.friction
-        if len(f):
-            if np.any(f[:, 2] < cfg.min_normal_force - tol):
+        if len(lam):
+            f = lam.reshape(-1, 3)
+            fz = f[:, 2]
+            if fz.min() < cfg.min_normal_force - tol:
                 return False
             if cfg.cone == "pyramid":
-                if np.any(np.abs(f[:, :2]) > mu * f[:, 2:3] + tol):
+                if (np.abs(f[:, :2]) - (cfg.friction / np.sqrt(2.0)) * f[:, 2:3]).max() > tol:
                     return False
-            elif np.any(np.linalg.norm(f[:, :2], axis=1) > mu * f[:, 2] + tol):
+            elif (np.sqrt(f[:, 0] ** 2 + f[:, 1] ** 2) - cfg.friction * fz).max() > tol:
                 return False
-        lim = np.asarray(tau_limit)
-        free = np.ones(len(tau), bool)
+        over = np.abs(tau) - tau_limit
         if fixed_tau is not None and len(fixed_tau[0]):
-            free[np.asarray(fixed_tau[0])] = False
-        return bool(np.all(np.abs(tau[free]) <= lim[free] + tol))
+            over[np.asarray(fixed_tau[0])] = -np.inf
+        return bool(over.max() <= tol) if len(over) else True
 
     def _unpack(self, z, iv, ic, il, it, path, ok) -> QpSolution:
         return QpSolution(z[iv].copy(), z[ic].reshape(-1, 3).copy(), z[il].copy(), z[it].copy(), path, ok)
@@ -678,6 +747,14 @@ class LowLevelController:
         self.post_q = np.array([model.joints[model.getJointId(j)].idx_q for j in posture])
         self.q_nominal: np.ndarray | None = None
         self._loops_full_rank: bool | None = None
+        self._basis_layout: dict = {}
+        self._wrench_layout: dict = {}
+        self._kin: dict = {}
+        self._kin_v = None
+        self._zero_v = np.zeros(model.nv)
+        self._posture_J = np.zeros((len(self.post_v), model.nv))
+        self._posture_J[np.arange(len(self.post_v)), self.post_v] = 1.0
+        self._posture_J.flags.writeable = False
         self._tril = np.tril_indices(model.nv, -1)
         self._impact_B: np.ndarray | None = None
         # leg structure: velocity indices of each foot's leg and the loops that close on it
@@ -730,19 +807,31 @@ class LowLevelController:
         M[il] = M.T[il]
         self.M = M
         self.h = data.nle.copy()
-        pin.centerOfMass(model, data, q, v, np.zeros(model.nv))  # also second-order kinematics with a = 0
+        pin.centerOfMass(model, data, q, v, self._zero_v)  # also second-order kinematics with a = 0
         pin.updateFramePlacements(model, data)
+        self._kin = {}  # point kinematics of this (q, v), filled on demand
+        self._kin_v = v
         self.com = data.com[0].copy()
         self.vcom = data.vcom[0].copy()
         self.com_drift = data.acom[0].copy()
         self.Jcom = data.Jcom.copy()
 
     def point_kinematics(self, frame_id, v):
-        """World position (3), Jacobian (3, nv), velocity (3) and drift J̇v (3) of an operational point."""
+        """World position (3), Jacobian (3, nv), velocity (3) and drift J̇v (3) of an operational point.
+
+        Cached per :meth:`compute_terms` call when ``v`` is the array passed to it (read-only arrays)."""
+        cached = self._kin.get(frame_id) if v is self._kin_v else None
+        if cached is not None:
+            return cached
         model, data = self.model, self.data
         J = pin.getFrameJacobian(model, data, frame_id, LWA)[:3]
         a = pin.getFrameClassicalAcceleration(model, data, frame_id, LWA).linear
-        return data.oMf[frame_id].translation.copy(), J, J @ v, np.asarray(a).copy()
+        out = (data.oMf[frame_id].translation.copy(), J, J @ v, np.asarray(a).copy())
+        if v is self._kin_v:
+            for arr in out:
+                arr.flags.writeable = False
+            self._kin[frame_id] = out
+        return out
 
     def foot_points(self, foot: str):
         return [self._point_frames[p] for p in self.spec.feet[foot]]
@@ -776,31 +865,40 @@ class LowLevelController:
                 self._loops_full_rank = True
         if not self._loops_full_rank:
             return None
-        sizes = []
-        for foot in stance_feet:
-            k = len(self.foot_points(foot))
-            if k > 2:
-                return None
-            sizes.append(k)
-        rows_in = 3 * sum(sizes) + 3 * n_loops
-        rows_out = sum(3 if k == 1 else 5 for k in sizes) + 3 * n_loops
-        T = np.zeros((rows_out, rows_in))
-        r = c = 0
-        for foot, k in zip(stance_feet, sizes):
-            T[r:r + 3, c:c + 3] = np.eye(3)
-            if k == 2:
-                pts = self.foot_points(foot)
-                u = self.data.oMf[pts[0]].translation - self.data.oMf[pts[1]].translation
-                u = u / np.linalg.norm(u)
-                a = np.array([0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-                b1 = pin.skew(u) @ a
-                b1 /= np.linalg.norm(b1)
-                b2 = pin.skew(u) @ b1  # b1, b2 orthonormal and orthogonal to u
-                T[r + 3, c:c + 3], T[r + 3, c + 3:c + 6] = b1, -b1
-                T[r + 4, c:c + 3], T[r + 4, c + 3:c + 6] = b2, -b2
-            r += 3 if k == 1 else 5
-            c += 3 * k
-        T[r:, c:] = np.eye(3 * n_loops)
+        key = (tuple(stance_feet), n_loops)
+        layout = self._basis_layout.get(key)
+        if layout is None:  # the constant part (identity blocks) and where the line feet's rows go
+            sizes = []
+            for foot in stance_feet:
+                k = len(self.foot_points(foot))
+                if k > 2:
+                    return None
+                sizes.append(k)
+            rows_in = 3 * sum(sizes) + 3 * n_loops
+            rows_out = sum(3 if k == 1 else 5 for k in sizes) + 3 * n_loops
+            T0 = np.zeros((rows_out, rows_in))
+            lines = []
+            r = c = 0
+            for foot, k in zip(stance_feet, sizes):
+                T0[r:r + 3, c:c + 3] = np.eye(3)
+                if k == 2:
+                    lines.append((r, c, *self.foot_points(foot)))
+                r += 3 if k == 1 else 5
+                c += 3 * k
+            T0[r:, c:] = np.eye(3 * n_loops)
+            layout = self._basis_layout[key] = (T0, lines)
+        T0, lines = layout
+        T = T0.copy()
+        oMf = self.data.oMf
+        for r, c, p0, p1 in lines:
+            u = oMf[p0].translation - oMf[p1].translation
+            u = u / np.linalg.norm(u)
+            a = _EZ if abs(u[2]) < 0.9 else _EX
+            b1 = _cross3(u, a)
+            b1 /= np.linalg.norm(b1)
+            b2 = _cross3(u, b1)  # b1, b2 orthonormal and orthogonal to u
+            T[r + 3, c:c + 3], T[r + 3, c + 3:c + 6] = b1, -b1
+            T[r + 4, c:c + 3], T[r + 4, c + 3:c + 6] = b2, -b2
         return T
 
     # ------------------------------------------------------------------ stance wrench map
@@ -834,12 +932,21 @@ class LowLevelController:
         return idx, tau
 
     def _wrench_map(self, pts, center, moment_axes):
-        k = len(pts)
-        G = np.zeros((3 + len(moment_axes), 3 * k))
+        """(3 + len(moment_axes), 3k): point forces -> total force and the moment rows about ``center``."""
+        k, axes = len(pts), tuple(moment_axes)
+        G0 = self._wrench_layout.get((k, axes))
+        if G0 is None:  # the force rows are constant
+            G0 = np.zeros((3 + len(axes), 3 * k))
+            for j in range(k):
+                G0[:3, 3 * j:3 * j + 3] = np.eye(3)
+            self._wrench_layout[(k, axes)] = G0
+        G = G0.copy()
+        oMf = self.data.oMf
         for j, f in enumerate(pts):
-            G[:3, 3 * j:3 * j + 3] = np.eye(3)
-            r = self.data.oMf[f].translation - center
-            G[3:, 3 * j:3 * j + 3] = pin.skew(r)[list(moment_axes)]
+            rx, ry, rz = oMf[f].translation - center
+            skew = ((0.0, -rz, ry), (rz, 0.0, -rx), (-ry, rx, 0.0))  # pin.skew(r), rows
+            for i, ax in enumerate(axes):
+                G[3 + i, 3 * j:3 * j + 3] = skew[ax]
         return G
 
     # ------------------------------------------------------------------ main update
@@ -1017,10 +1124,8 @@ class LowLevelController:
         # posture (actuated joints)
         if cfg.w_posture > 0 and len(self.post_v):
             dq = pin.difference(model, self.q_nominal, q)[self.post_v]
-            Jp = np.zeros((len(self.post_v), model.nv))
-            Jp[np.arange(len(self.post_v)), self.post_v] = 1.0
             a = -cfg.kp_posture * dq - cfg.kd_posture * v[self.post_v]
-            tasks.append((Jp, a, cfg.w_posture))
+            tasks.append((self._posture_J, a, cfg.w_posture))
         return self._project(tasks)
 
     def _impact_directions(self, t, v, plan, swing_feet):
@@ -1061,6 +1166,15 @@ class LowLevelController:
             out[task] = (Jt, a + kd * (e - proj[r:r + k]), w)
             r += k
         return out
+
+
+_EX = np.array([1.0, 0.0, 0.0])
+_EZ = np.array([0.0, 0.0, 1.0])
+
+
+def _cross3(a, b) -> np.ndarray:
+    """3-vector cross product (``np.cross`` has tens of µs of overhead)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def make_plan(**kwargs) -> LowLevelPlan:

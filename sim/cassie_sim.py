@@ -308,6 +308,7 @@ class CassieSim:
         """(4, 3) world positions of the foot contact points (left toe/heel, right toe/heel order of
         ``cassie.contact_points``) at configuration ``q`` (Pinocchio kinematics)."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        self._cache.pop("fk", None)  # the placements are q's, not the state's
         out = []
         for foot in FEET:
             for fid, pt in self.foot_points[foot]:
@@ -378,13 +379,13 @@ class CassieSim:
         self.tick += 1
         self.time = self.tick * self.dt
         self._cache = {}
+        x = self.srbd_state()  # first: its forward kinematics serves the contact readout too
         self._contacts = self._read_contacts()
         for foot in FEET:
             now = self._contacts[foot].in_contact
             if now != self._in_contact[foot]:
                 self.events.append(ContactEvent(self.time, foot, "touchdown" if now else "liftoff"))
                 self._in_contact[foot] = now
-        x = self.srbd_state()
         self._prev = {"x": x, "x_prev": x_before, "ext_force": self._contacts_total_force() + push}
         if not self.fallen:
             self._check_fall()
@@ -438,7 +439,8 @@ class CassieSim:
         world)."""
         if "x" not in self._cache:
             q, v = self.state()
-            com = pin.centerOfMass(self.model, self.data, q, v)
+            com = pin.centerOfMass(self.model, self.data, q, v)  # also the joint placements at q
+            self._cache["fk"] = True
             vcom = self.data.vcom[0].copy()
             R = _rot(q[3:7])
             x = np.concatenate([com, pin.rpy.matrixToRpy(R), vcom, R @ v[3:6]])
@@ -474,32 +476,38 @@ class CassieSim:
         link_foot = self._link_foot
         # per foot: [fx, fy, fz, fn*px, fn*py, fn*pz, fn]; row 2 = every contact of the robot
         acc = np.zeros((3, 7))
-        rows = []
-        for c in pts:
-            if c[2] == self.robot:  # self-collision (disabled by default) carries no external force
-                continue
-            fn, f1, f2 = c[9], c[10], c[12]
-            n, d1, d2, pos = c[7], c[11], c[13], c[5]
-            rows.append((link_foot.get(c[3], 2),
-                         fn * n[0] + f1 * d1[0] + f2 * d2[0], fn * n[1] + f1 * d1[1] + f2 * d2[1],
-                         fn * n[2] + f1 * d1[2] + f2 * d2[2], fn * pos[0], fn * pos[1], fn * pos[2], fn))
+        robot = self.robot
+        # per point: foot index, normal force, friction forces 1, 2, normal, friction directions 1, 2,
+        # position; self-collision (disabled by default) carries no external force
+        rows = [(link_foot.get(c[3], 2), c[9], c[10], c[12], *c[7], *c[11], *c[13], *c[5])
+                for c in pts if c[2] != robot]
         if rows:
             arr = np.array(rows)
-            idx = arr[:, 0].astype(int)
-            np.add.at(acc, idx, arr[:, 1:])
+            fn, f1, f2 = arr[:, 1:2], arr[:, 2:3], arr[:, 3:4]
+            vals = np.empty((len(rows), 7))
+            vals[:, :3] = fn * arr[:, 4:7] + f1 * arr[:, 7:10] + f2 * arr[:, 10:13]
+            vals[:, 3:6] = fn * arr[:, 13:16]
+            vals[:, 6] = arr[:, 1]
+            np.add.at(acc, arr[:, 0].astype(int), vals)
         self._all_contact_force = acc[:, :3].sum(axis=0)
-        fk = False
         for i, foot in enumerate(FEET):
             force, moment_pos, fn = acc[i, :3].copy(), acc[i, 3:6], acc[i, 6]
             if fn > 1e-9:
                 cop = moment_pos / fn
             else:
-                if not fk:
-                    pin.framesForwardKinematics(self.model, self.data, self.state()[0])
-                    fk = True
-                cop = np.mean([self.data.oMf[fid].act(pt) for fid, pt in self.foot_points[foot]], axis=0)
+                cop = self._foot_midpoint(foot)
             out[foot] = FootContact(force, cop, bool(fn > self.config.contact_threshold))
         return out
+
+    def _foot_midpoint(self, foot: str) -> np.ndarray:
+        """(3,) mean world position of the foot's contact points at the current state (kinematics; the joint
+        placements of :meth:`srbd_state`'s forward kinematics when they are current)."""
+        model, data = self.model, self.data
+        if not self._cache.get("fk"):
+            pin.forwardKinematics(model, data, self.state()[0])
+            self._cache["fk"] = True
+        pts = [pin.updateFramePlacement(model, data, fid).act(pt) for fid, pt in self.foot_points[foot]]
+        return sum(pts) / len(pts)
 
     def _contacts_total_force(self) -> np.ndarray:
         return self._all_contact_force.copy()
@@ -637,5 +645,7 @@ def _euler_rates(theta, omega_world) -> np.ndarray:
     """θ̇ for ZYX angles θ = (roll, pitch, yaw) from the world angular velocity: ω = E(θ) θ̇."""
     _, pitch, yaw = theta
     cp, sp, cy, sy = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    E = np.array([[cy * cp, -sy, 0.0], [sy * cp, cy, 0.0], [-sp, 0.0, 1.0]])
-    return np.linalg.solve(E, omega_world)
+    # E = [[cy cp, -sy, 0], [sy cp, cy, 0], [-sp, 0, 1]] inverted in closed form (singular at cp = 0)
+    wx, wy, wz = (float(w) for w in omega_world)
+    roll_rate = (cy * wx + sy * wy) / cp
+    return np.array([roll_rate, cy * wy - sy * wx, wz + sp * roll_rate])
