@@ -83,9 +83,14 @@ def record_scenario(model: SrbdModel, config: MpcConfig, steps: int, seed: int =
 
 def mpc_latency(modes: int = 2, knots: int = 5, solver: str = "clarabel", cone: str = "soc",
                 repeats: int = 200, rebuild: str = "none", residual_structure: str = "dense", seed: int = 0,
-                params: SrbdParams | None = None, osqp_warm_start: bool = True,
+                params: SrbdParams | None = None, osqp_warm_start: bool = True, skip: int = 0,
                 **config_changes: Any) -> dict[str, Any]:
     """Latency of ``SrbdMpc.solve`` over ``repeats`` recorded steps (see the module docstring).
+
+    ``skip`` > 0: record ``skip + repeats`` steps, solve the first ``skip`` in order untimed (the start from
+    rest: the first stance, accelerating, is an easy stretch for OSQP, ~50 iterations against 150-1000 once
+    walking) and time the rest, the solver state carried over as in a running loop. ``skip`` = 0: warm up on
+    the first 5 steps, then time all from the first.
 
     ``osqp_warm_start=False`` (solver "osqp" only) replaces the MPC's OSQP adapter by one with
     ``warm_starting=False`` (same eps, polishing and iteration limit): every solve starts from zero.
@@ -101,6 +106,9 @@ def mpc_latency(modes: int = 2, knots: int = 5, solver: str = "clarabel", cone: 
     """
     if rebuild not in ("none", "solver", "all"):
         raise ValueError(f"rebuild must be one of ('none', 'solver', 'all'), got {rebuild!r}")
+    if int(skip) != skip or skip < 0:
+        raise ValueError(f"skip must be a non-negative integer, got {skip!r}")
+    skip = int(skip)
     if not osqp_warm_start and (solver != "osqp" or rebuild != "none"):
         raise ValueError("osqp_warm_start=False needs solver='osqp' and rebuild='none' (a rebuilt OSQP "
                          "solver starts cold anyway)")
@@ -108,7 +116,7 @@ def mpc_latency(modes: int = 2, knots: int = 5, solver: str = "clarabel", cone: 
     model = SrbdModel(params)
     config = MpcConfig(n_modes=modes, knots_per_mode=knots, cone=cone, residual_structure=residual_structure,
                        **config_changes)
-    scenario = record_scenario(model, config, repeats, seed=seed)
+    scenario = record_scenario(model, config, skip + repeats, seed=seed)
     start = time.perf_counter()
     mpc = SrbdMpc(model, config, solver=solver, rebuild_solver=rebuild == "solver")
     if not osqp_warm_start:
@@ -116,9 +124,14 @@ def mpc_latency(modes: int = 2, knots: int = 5, solver: str = "clarabel", cone: 
                                   max_iter=config.osqp_max_iter, warm_starting=False)
     build_s = time.perf_counter() - start
     reference = SrbdMpc(model, config.replace(clarabel_tol=1e-9, max_iter=200), solver="clarabel")
-    for kwargs in scenario[:5]:  # warm up caches and allocators
-        mpc.solve(**kwargs)
-    mpc.reset()
+    if skip:  # the run-in, untimed; the timed steps continue from it
+        for kwargs in scenario[:skip]:
+            mpc.solve(**kwargs)
+        scenario = scenario[skip:]
+    else:
+        for kwargs in scenario[:5]:  # warm up caches and allocators
+            mpc.solve(**kwargs)
+        mpc.reset()
 
     times, cpu, refresh, solver_times, iters, statuses, force_err, obj_err = [], [], [], [], [], {}, [], []
     for kwargs in scenario:
@@ -141,7 +154,7 @@ def mpc_latency(modes: int = 2, knots: int = 5, solver: str = "clarabel", cone: 
     ms = np.array(times) * 1e3
     return {
         "modes": modes, "knots": knots, "solver": solver, "cone": cone, "rebuild": rebuild,
-        "residual_structure": residual_structure, "repeats": repeats,
+        "residual_structure": residual_structure, "repeats": repeats, "skip": skip,
         "osqp_warm_start": bool(osqp_warm_start),
         "median_ms": float(np.median(ms)), "p90_ms": float(np.percentile(ms, 90)),
         "p99_ms": float(np.percentile(ms, 99)), "mean_ms": float(ms.mean()), "times_ms": ms.tolist(),

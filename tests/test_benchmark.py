@@ -60,6 +60,7 @@ def test_mpc_section(record):
                     assert _finite(r[key]), (name, key, r[key])
                 assert r["p99_ms"] >= r["best_round_median_ms"] and r["median_ms"] > 0
                 assert sum(r["statuses"].values()) == r["repeats"] == cfg.mpc_repeats
+                assert mpc["skip"] == cfg.mpc_skip > 0
                 # median of the round medians, recomputed
                 assert r["median_ms"] == pytest.approx(float(np.median(r["round_median_ms"])))
                 assert r["best_round_median_ms"] == pytest.approx(min(r["round_median_ms"]))
@@ -228,6 +229,7 @@ def test_pool_mpc_oracle():
         dict(loop_structure="diagonal"),
         dict(sim_seconds=-1.0),
         dict(est_rounds=500),
+        dict(mpc_skip=-1),
     ],
 )
 def test_config_rejects_bad_values(change):

@@ -77,3 +77,16 @@ def test_mpc_latency_cold_row():
 def test_mpc_latency_rejects_cold_without_osqp_update(kwargs):
     with pytest.raises(ValueError, match="osqp_warm_start"):
         mpc_latency(modes=2, knots=3, repeats=2, osqp_warm_start=False, **kwargs)
+
+
+def test_mpc_latency_skip_times_the_steps_after_the_run_in():
+    """``skip``: the timed steps are the scenario's steps after the run-in (recording ``skip + repeats``,
+    dropping the first ``skip``): the reference comparison runs on those, and OSQP needs more iterations
+    there than on the start from rest."""
+    rest = mpc_latency(modes=2, knots=5, solver="osqp", cone="pyramid", repeats=6)
+    walking = mpc_latency(modes=2, knots=5, solver="osqp", cone="pyramid", repeats=6, skip=25)
+    assert walking["skip"] == 25 and len(walking["times_ms"]) == 6
+    assert walking["statuses"] == {"solved": 6} and walking["force_err_max_N"] < FORCE_TOL_N
+    assert walking["iterations"] > rest["iterations"]
+    with pytest.raises(ValueError, match="skip"):
+        mpc_latency(modes=2, knots=3, repeats=2, skip=-1)

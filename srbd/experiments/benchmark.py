@@ -115,7 +115,10 @@ class Config:
 
     MPC: horizons ``mpc_modes`` x ``mpc_knots``; ``mpc_repeats`` recorded steps per method and horizon,
     split over ``mpc_rounds`` interleaved rounds (round r replays the scenario of seed ``seed + r``);
-    ``mpc_rebuild_repeats`` for the rebuild variants (at the DESIGN target horizons only).
+    ``mpc_rebuild_repeats`` for the rebuild variants (at the DESIGN target horizons only). Each call first
+    solves ``mpc_skip`` steps of its scenario untimed (the start from rest: the first stance is an easy
+    stretch for OSQP, ~50 iterations against 150-1000 once walking; 0 times the scenario from its first
+    step).
     Estimator: ``est_windows``, ``est_samples`` timed samples of the incremental estimator and
     ``est_baseline_samples`` of each refit, ``est_rounds`` interleaved blocks.
     Sim: ``sim_seconds`` per variant (bare, camera every ``camera_every`` s), ``sim_rounds`` rounds.
@@ -133,6 +136,7 @@ class Config:
     mpc_repeats: int = 60
     mpc_rounds: int = 3
     mpc_rebuild_repeats: int = 15
+    mpc_skip: int = 25
     est_windows: tuple[int, ...] = (140, 200, 1000)
     est_samples: int = 2000
     est_baseline_samples: int = 300
@@ -193,6 +197,8 @@ class Config:
         ):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if int(self.mpc_skip) != self.mpc_skip or self.mpc_skip < 0:
+            raise ValueError(f"mpc_skip must be a non-negative integer, got {self.mpc_skip!r}")
         if self.mpc_repeats < self.mpc_rounds:
             raise ValueError(f"mpc_repeats ({self.mpc_repeats}) must be >= mpc_rounds ({self.mpc_rounds})")
         if self.est_rounds > min(self.est_samples, self.est_baseline_samples):
@@ -339,7 +345,7 @@ def bench_mpc(config: Config, seed: int, progress: bool) -> dict[str, Any]:
             mine = _rotated([j for j in jobs if j[0] == h], rnd)
             for _, name, kw, repeats in mine:
                 per_round = repeats // rounds + (1 if rnd < repeats % rounds else 0)
-                r = mpc_latency(h[0], h[1], repeats=per_round, seed=seed + rnd, **kw)
+                r = mpc_latency(h[0], h[1], repeats=per_round, seed=seed + rnd, skip=config.mpc_skip, **kw)
                 calls.setdefault((h, name), []).append(r)
                 bar.update(1)
     bar.close()
@@ -386,6 +392,7 @@ def bench_mpc(config: Config, seed: int, progress: bool) -> dict[str, Any]:
         "rebuild": rebuild,
         "horizons": [list(h) for h in horizons],
         "rounds": rounds,
+        "skip": config.mpc_skip,
         "methods": {**MPC_METHODS, **MPC_REBUILD},
         "loadavg_start_end": [load0, _load()],
     }
@@ -1025,7 +1032,10 @@ def markdown(metrics: dict) -> str:
         "",
         f"## MPC step latency (refresh + solve), {metrics['mpc']['rounds']} interleaved rounds",
         "",
-        "median = median of round medians; p99 = worst round's p99; force err = first-knot |f - f_ref| vs "
+        f"each call replays a recorded walk (0.5 m/s) after {metrics['mpc'].get('skip', 0)} untimed steps "
+        "from rest;",
+        "median = median of round medians; p90 = over all samples; p99 = worst round's p99; force err = "
+        "first-knot |f - f_ref| vs "
         "Clarabel tol 1e-9 on the same QP (median / max)",
         "",
         "| horizon | method | n | m | nnz(A) | wall med ms | wall p90 ms | wall p99 ms | CPU med ms "
