@@ -181,7 +181,8 @@ class SrbdMpc:
 
     def _fill(self, x0: np.ndarray, plan: GaitPlan, stance_foot: Any, velocity: Any, residuals: Any,
               ground_height: float | Callable | None, reference_xy: Any = None,
-              footholds: Any = None, previous_ground: float | None = None) -> dict[str, Any]:
+              footholds: Any = None, previous_ground: float | None = None,
+              foothold_regions: Any = None) -> dict[str, Any]:
         prm = self.qp.params
         T, K, M = self.T, self.K, self.M
         s0 = plan.stances[0]
@@ -214,12 +215,32 @@ class SrbdMpc:
                 raise ValueError(f"footholds must have shape (n, 2) or (n, 3) with 1 <= n <= {M - 1}, "
                                  f"got {given.shape}")
             pinned[: given.shape[0], : given.shape[1]] = given
+        regions = np.full((M - 1, 2, 2), np.nan)
+        if foothold_regions is not None:
+            given = np.asarray(foothold_regions, dtype=float)
+            if given.ndim == 2:
+                given = given[None]
+            if given.ndim != 3 or given.shape[1:] != (2, 2) or not 1 <= given.shape[0] <= M - 1:
+                raise ValueError(f"foothold_regions must have shape (n, 2, 2) with 1 <= n <= {M - 1}, "
+                                 f"got {given.shape}")
+            ok = np.all(np.isfinite(given), axis=(1, 2))
+            if np.any(given[ok, 0] > given[ok, 1]):
+                raise ValueError(f"foothold_regions need lo <= hi, got {given.tolist()}")
+            regions[: given.shape[0]] = given
         for i in range(1, M):
             s = plan.stances[i]
             t_td = float(plan.mode_start[i])
             xy = ref_xy + v * t_td + self._offset[s][:2] + v * (0.5 * self.config.mode_duration)
             target = pinned[i - 1]
-            if np.all(np.isfinite(target[:2])):
+            region = regions[i - 1]
+            if np.all(np.isfinite(region)):
+                prm["fbox_lo"][i - 1] = region[0]
+                prm["fbox_hi"][i - 1] = region[1]
+                if not np.isfinite(target[2]):
+                    target = np.array([*(0.5 * (region[0] + region[1])), np.nan])
+                    grounds[i] = self._ground(ground_height, target[:2], float(r0[2]))
+                    target[2] = grounds[i]
+            elif np.all(np.isfinite(target[:2])):
                 xy = target[:2].copy()
                 prm["fbox_lo"][i - 1] = xy - self.config.foothold_tolerance
                 prm["fbox_hi"][i - 1] = xy + self.config.foothold_tolerance
@@ -273,6 +294,7 @@ class SrbdMpc:
         reference_xy: Any = None,
         footholds: Any = None,
         previous_ground: float | None = None,
+        foothold_regions: Any = None,
     ) -> MpcSolution:
         """Plan from ``x0`` (12) at ``phase`` (s since the ``stance`` foot touched down).
 
@@ -287,7 +309,11 @@ class SrbdMpc:
         ± ``config.foothold_tolerance`` in x, y; their z (if given) is the ground there, else
         ``ground_height`` at the target; ``previous_ground`` (m): the ground the current mode's reference
         height ramps from (the swing foot's lift-off height; default the stance foot's: no ramp in mode 0),
-        used when ``config.height_ramp > 0``.
+        used when ``config.height_ramp > 0``; ``foothold_regions``: (n, 2, 2) xy boxes ``[lo, hi]`` (m) for
+        the next n footholds (NaN rows free; e.g. a convex piece of perception's safe terrain): instead of
+        being pinned, such a foothold is free inside its box (pulled towards its nominal position by
+        ``foothold_weight``), on the ground ``footholds[i, 2]`` if given, else ``ground_height`` at the
+        box's centre; a row given in both takes the box.
         Shape errors raise ValueError; numerical trouble never raises (see ``MpcSolution.status``).
         """
         start = time.perf_counter()
@@ -309,7 +335,7 @@ class SrbdMpc:
         if previous_ground is not None and not np.isfinite(previous_ground):
             return self._fallback(plan, x0, "invalid_input", start, stance_foot=stance_foot)
         info = self._fill(x0, plan, stance_foot, velocity, residuals, ground_height, reference_xy, footholds,
-                          previous_ground)
+                          previous_ground, foothold_regions)
         if not (np.all(np.isfinite(self.qp.params["ground"])) and np.all(np.isfinite(self.qp.params["r0"]))):
             return self._fallback(plan, x0, "invalid_input", start, stance_foot=stance_foot)
         self.qp.refresh()

@@ -38,7 +38,11 @@ BEST_STACK = "stance_force=track,com_tracking=true"
 # Walking (issue 11): BEST_STACK with a 3-mode (1.05 s) horizon and a lateral reach box that lets the feet
 # come to 5.5 cm of the CoM line and 25 cm outward. With 2 modes and the report's box the MPC pins one foot at
 # the inner edge (8.5 cm) and the lateral sway builds up at 1 m/s until the robot falls.
-WALK_STACK = BEST_STACK + ",mpc__n_modes=3,mpc__reach_lower=-0.4;-0.08;-0.15,mpc__reach_upper=0.4;0.25;0.1"
+# A weight of 10 on the CoM's lateral position (about the reference path y) stops the sideways drift: with
+# none (the report: q_p = 0), the MPC tracks v_y = 0 only at its knots, an uneven sway builds a mean
+# sideways velocity and the robot drifted 2.3 m in 30 s at 1 m/s (0.06 m with the weight).
+WALK_STACK = (BEST_STACK + ",mpc__n_modes=3,mpc__reach_lower=-0.4;-0.08;-0.15,mpc__reach_upper=0.4;0.25;0.1,"
+              "mpc__q_diag=0;10;200;200;200;100;20;20;10;10;10;10")
 # How the online residual enters the MPC when walking: as an offset at the current sample (the report's
 # affine (Â, B̂, b̂) extrapolated over the horizon diverges within a few steps), translational rows only
 # (the ω rows mostly learn the OSC's own torque on the pelvis and the MPC then fights it).

@@ -82,7 +82,15 @@ class StackConfig:
     (m, perception: > 0 checks the whole foot, this half-length along the heading and ±3 cm across, for
     steppable and level (< 1 cm) cells and moves the foothold to the nearest such point within 0.2 m: a foot
     centre on a steppable cell 4 cm past a step edge otherwise lands with its heel on the edge; 0 = only
-    the centre's cell), ``swing_duration`` (s
+    the centre's cell), ``foothold_min_width`` (m, perception: a moved foothold keeps at least this lateral
+    distance, across the heading, on its own side of the stance foot; 0 = any side: the nearest safe cell
+    next to a hole was often beside or across the stance foot, where the pinned re-plan is infeasible),
+    ``foothold_retries`` (perception: when the re-plan pinned to a moved foothold is infeasible, try up to
+    this many further candidates, each > 5 cm from the ones tried; 0 = keep the unpinned plan),
+    ``foothold_region`` (m, perception with ``foothold_footprint`` > 0: > 0 gives the MPC, instead of one
+    pinned safe point, a box of safe foot centres (``perception.regions``) of at most this half-size about
+    the nearest safe cell, inside which it optimizes the foothold; 0 = the pinned point),
+    ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
     touchdown from contact forces; False = on the schedule only),
     ``freeze_fraction`` (the swing target is held after this fraction of the swing), ``impact_invariant``
@@ -121,6 +129,9 @@ class StackConfig:
     swing_step_profile: bool = False
     foothold_height_at_target: bool = False
     foothold_footprint: float = 0.0
+    foothold_min_width: float = 0.0
+    foothold_retries: int = 0
+    foothold_region: float = 0.0
     swing_duration: float | None = None
     use_contact: bool = True
     freeze_fraction: float = 0.7
@@ -171,6 +182,12 @@ class StackConfig:
             raise ValueError(f"swing_duration must be None or > 0 s, got {self.swing_duration}")
         if int(self.control_decimation) != self.control_decimation or self.control_decimation < 1:
             raise ValueError(f"control_decimation must be a positive integer, got {self.control_decimation}")
+        if not (np.isfinite(self.foothold_min_width) and self.foothold_min_width >= 0):
+            raise ValueError(f"foothold_min_width must be >= 0 m, got {self.foothold_min_width}")
+        if not (np.isfinite(self.foothold_region) and self.foothold_region >= 0):
+            raise ValueError(f"foothold_region must be >= 0 m, got {self.foothold_region}")
+        if int(self.foothold_retries) != self.foothold_retries or self.foothold_retries < 0:
+            raise ValueError(f"foothold_retries must be a non-negative integer, got {self.foothold_retries}")
         if not (self.w_force >= 0 and np.isfinite(self.w_force)):
             raise ValueError(f"w_force must be >= 0, got {self.w_force}")
 
@@ -331,14 +348,13 @@ class PerceptionModule:
         spheres.extend((c, 0.06) for c in sim.contact_points_world(q))  # toe and heel
         return spheres
 
-    def footprint_query(self, xy, yaw: float, half_length: float, radius: float = 0.2,
-                        spacing: float = 0.02) -> np.ndarray | None:
-        """Nearest foothold (3,) to ``xy`` (within ``radius`` m, on a ``spacing`` m grid) whose whole foot
-        (``half_length`` m along the heading ``yaw``, ±3 cm across) lies on steppable cells within 1 cm of
-        one height; None when there is none (or no map)."""
+    def footprint_candidates(self, xy, yaw: float, half_length: float, radius: float = 0.2,
+                             spacing: float = 0.02) -> np.ndarray:
+        """Footholds (C, 3), nearest to ``xy`` first (within ``radius`` m, on a ``spacing`` m grid), whose
+        whole foot (``half_length`` m along the heading ``yaw``, ±3 cm across) lies on steppable cells within
+        1 cm of one height; (0, 3) when there is none (or no map)."""
         if self.planner is None:
-            return None
-        self.queries += 1
+            return np.zeros((0, 3))
         n = int(round(radius / spacing))
         g = np.arange(-n, n + 1) * spacing
         off = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
@@ -355,12 +371,40 @@ class PerceptionModule:
         h = np.asarray(self.planner.height(flat, default=np.nan)).reshape(len(off), -1)
         with np.errstate(invalid="ignore"):
             ok &= np.isfinite(h).all(axis=1) & (np.ptp(h, axis=1) < 0.01)
-        if not ok.any():
+        centres = np.asarray(xy, float)[:2] + off[ok]
+        return np.column_stack([centres, np.median(h[ok], axis=1)]) if ok.any() else np.zeros((0, 3))
+
+    def footprint_query(self, xy, yaw: float, half_length: float, radius: float = 0.2,
+                        spacing: float = 0.02) -> np.ndarray | None:
+        """The nearest of :meth:`footprint_candidates` (3,), or None."""
+        if self.planner is None:
             return None
-        k = int(np.argmax(ok))
-        self.moved += int(k > 0)
-        c = np.asarray(xy, float)[:2] + off[k]
-        return np.array([c[0], c[1], float(np.median(h[k]))])
+        self.queries += 1
+        c = self.footprint_candidates(xy, yaw, half_length, radius, spacing)
+        if len(c) == 0:
+            return None
+        self.moved += int(np.linalg.norm(c[0, :2] - np.asarray(xy, float)[:2]) > 1e-9)
+        return c[0]
+
+    def safe_region(self, xy, yaw: float, half_length: float, max_half_size: float, side=None):
+        """``perception.regions.SafeRegion`` for a desired foothold ``xy`` (a foot ``half_length`` m along
+        the heading ``yaw``, ±3 cm across, on steppable cells level to 1 cm), or None. ``side``:
+        ``(stance_foot_xy, sign, min_width)`` keeps only centres at least ``min_width`` m across the heading
+        on the ``sign`` side (+1 left) of the stance foot."""
+        from perception.regions import safe_centre_mask, safe_region
+
+        pmap = self.planner.map
+        key = (round(float(yaw), 2), half_length)
+        if getattr(self, "_mask_map", None) is not pmap or self._mask_key != key:  # per map snapshot, heading
+            self._mask = safe_centre_mask(pmap, half_length, 0.03, yaw)
+            self._mask_map, self._mask_key = pmap, key
+        mask = self._mask
+        if side is not None:
+            foot, sign, width = side
+            X, Y = pmap.height_map.centers()
+            lateral = -np.sin(yaw) * (X - foot[0]) + np.cos(yaw) * (Y - foot[1])
+            mask = mask & (sign * lateral >= width)
+        return safe_region(pmap, xy, mask, max_move=0.3, max_half_size=max_half_size)
 
     def height_fn(self, default: float):
         if self.planner is None:
@@ -464,11 +508,12 @@ class MpcModule:
         return self.solution is None or switched or tick % self.config.mpc_period_ticks == 0
 
     def update(self, t: float, x, stance: str, phase: float, stance_foot, reference_xy, residuals,
-               ground_height, footholds, previous_ground=None):
+               ground_height, footholds, previous_ground=None, foothold_regions=None):
         velocity = (self.config.speed, self.config.lateral_speed)
         sol = self.mpc.solve(x, phase=phase, stance=stance, stance_foot=stance_foot, velocity=velocity,
                              residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
-                             footholds=footholds, previous_ground=previous_ground)
+                             footholds=footholds, previous_ground=previous_ground,
+                             foothold_regions=foothold_regions)
         self.solution = sol
         self.t_solve = t
         self.solves += 1
@@ -670,19 +715,7 @@ class ControllerStack:
             sol = self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals,
                                   ground, None, self._liftoff_ground)
             if self.perception.enabled and sol.ok:
-                # the MPC's own next foothold on a not-steppable cell: re-plan with it moved to the nearest
-                # steppable one (pinned); on a steppable cell the map only gave its height (at the nominal
-                # foothold, or with foothold_height_at_target at the optimized one)
-                if cfg.foothold_footprint > 0:
-                    fh = self.perception.footprint_query(sol.swing_target[:2], yaw, cfg.foothold_footprint)
-                    if fh is None:
-                        fh = self.perception.query(sol.swing_target[:2])
-                else:
-                    fh = self.perception.query(sol.swing_target[:2])
-                if fh is not None and (np.linalg.norm(fh[:2] - sol.swing_target[:2]) > 1e-6 or (
-                        cfg.foothold_height_at_target and abs(fh[2] - sol.swing_target[2]) > 0.005)):
-                    self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals,
-                                    ground, fh[None, :], self._liftoff_ground)
+                self._perceive_foothold(t, obs, mode, phase, stance_foot, residuals, ground, sol, yaw)
             self.mpc.solved_now = True
             timers.add("mpc", time.perf_counter() - tm)
         sol = self.mpc.solution
@@ -707,6 +740,68 @@ class ControllerStack:
                          pelvis_rpy=[0.0, 0.0, 0.0],
                          com_xy=xdes[:2] if cfg.com_tracking else None,
                          com_velocity=xdes[6:9] if cfg.com_tracking else None)
+
+    def _perceive_foothold(self, t, obs, mode, phase, stance_foot, residuals, ground, sol, yaw) -> None:
+        """The MPC's own next foothold checked against the map: on a not-steppable cell (or, with
+        ``foothold_footprint``, a foot not wholly on level steppable cells) re-plan with it moved to the
+        nearest safe one, pinned; on a steppable cell the map only gave its height (at the nominal foothold,
+        or with ``foothold_height_at_target`` at the optimized one). With ``foothold_retries`` an infeasible
+        pinned re-plan tries the next candidates (``foothold_min_width`` keeps them on the swing foot's side
+        of the stance foot)."""
+        cfg = self.config
+        perception = self.perception
+        target = np.asarray(sol.swing_target, float)
+        if cfg.foothold_region > 0 and cfg.foothold_footprint > 0 and perception.planner.map is not None:
+            perception.queries += 1
+            side = None
+            if cfg.foothold_min_width > 0:
+                side = (np.asarray(stance_foot, float)[:2], 1.0 if mode == "right" else -1.0,
+                        cfg.foothold_min_width)
+            region = perception.safe_region(target[:2], yaw, cfg.foothold_footprint, cfg.foothold_region,
+                                            side)
+            if region is not None:
+                if not region.moved and not (
+                        cfg.foothold_height_at_target and abs(region.centre[2] - target[2]) > 0.005):
+                    return  # the MPC's own foothold is safe
+                perception.moved += int(region.moved)
+                replanned = self.mpc.update(
+                    t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals, ground,
+                    np.array([[np.nan, np.nan, region.centre[2]]]), self._liftoff_ground,
+                    foothold_regions=np.stack([region.lo, region.hi])[None])
+                if replanned.ok:
+                    return
+                # the box re-plan is infeasible: pin its seed, as without regions
+                self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals, ground,
+                                region.centre[None, :], self._liftoff_ground)
+                return
+        if cfg.foothold_footprint > 0:
+            perception.queries += 1
+            cands = perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint)
+            if cfg.foothold_min_width > 0 and len(cands):
+                across = np.array([-np.sin(yaw), np.cos(yaw)])  # to the robot's left
+                lateral = (cands[:, :2] - np.asarray(stance_foot, float)[:2]) @ across
+                side = 1.0 if mode == "right" else -1.0  # the swing foot's side
+                cands = cands[side * lateral >= cfg.foothold_min_width]
+            if len(cands):
+                perception.moved += int(np.linalg.norm(cands[0, :2] - target[:2]) > 1e-9)
+            else:
+                fh = perception.query(target[:2])
+                cands = np.zeros((0, 3)) if fh is None else fh[None, :]
+        else:
+            fh = perception.query(target[:2])
+            cands = np.zeros((0, 3)) if fh is None else fh[None, :]
+        tried: list[np.ndarray] = []
+        for fh in cands:
+            if tried and min(np.linalg.norm(fh[:2] - c[:2]) for c in tried) <= 0.05:
+                continue
+            if np.linalg.norm(fh[:2] - target[:2]) <= 1e-6 and not (
+                    cfg.foothold_height_at_target and abs(fh[2] - target[2]) > 0.005):
+                return  # the MPC's own foothold is safe
+            tried.append(fh)
+            replanned = self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals,
+                                        ground, fh[None, :], self._liftoff_ground)
+            if replanned.ok or len(tried) > cfg.foothold_retries:
+                return
 
     # ------------------------------------------------------------------------------------------------
     def estimator_sample(self, obs: Observation, contacts_after: dict):

@@ -451,3 +451,39 @@ def test_pinned_foothold(model, params):
     assert far.status == "infeasible" and far.shifted
     with pytest.raises(ValueError, match="footholds"):
         mpc.solve(x0, footholds=np.zeros((3, 2)))
+
+
+def test_foothold_region(model, params):
+    """A foothold given a box is free inside it: a box around the free optimum changes nothing; a box that
+    excludes it puts the foothold on the box, at a higher cost, and pinning the foothold there (a second,
+    independent problem) gives the same plan; the box's height is the ground."""
+    mpc = SrbdMpc(model, MpcConfig(n_modes=3))
+    x0, _, _ = model.nominal("left")
+    free = mpc.solve(x0, velocity=(0.3, 0.0))
+    r1 = free.footholds[1]
+    around = np.stack([r1[:2] - 0.05, r1[:2] + 0.05])[None]
+    same = mpc.solve(x0, velocity=(0.3, 0.0), foothold_regions=around, footholds=[[np.nan, np.nan, r1[2]]])
+    assert same.ok  # (the cost is flat near the optimum: an interior-point 1e-7 gap moves the foot ~1e-5 m)
+    np.testing.assert_allclose(same.footholds, free.footholds, atol=1e-4)
+    assert same.objective == pytest.approx(free.objective, rel=1e-6, abs=1e-6)
+    # a box 8-18 cm ahead of the free foothold
+    box = np.stack([r1[:2] + [0.08, -0.05], r1[:2] + [0.18, 0.05]])
+    moved = mpc.solve(x0, velocity=(0.3, 0.0), foothold_regions=box[None],
+                      footholds=[[np.nan, np.nan, r1[2]]])
+    assert moved.ok and moved.objective > free.objective
+    f = moved.footholds[1]
+    assert np.all(f[:2] >= box[0] - 1e-7) and np.all(f[:2] <= box[1] + 1e-7)
+    assert f[0] == pytest.approx(box[0, 0], abs=1e-5)  # on the near edge: the cost pulls it back
+    higher = mpc.solve(x0, velocity=(0.3, 0.0), foothold_regions=box[None],
+                       footholds=[[np.nan, np.nan, 0.02]])
+    assert higher.ok and higher.footholds[1, 2] == pytest.approx(0.02, abs=1e-7)
+    pinned = SrbdMpc(model, MpcConfig(n_modes=3, foothold_tolerance=1e-6)).solve(
+        x0, velocity=(0.3, 0.0), footholds=[f])
+    np.testing.assert_allclose(pinned.u, moved.u, atol=1e-2 * params.mass * 9.81)
+    # a row given as NaN is free; bad shapes and lo > hi raise
+    free2 = mpc.solve(x0, velocity=(0.3, 0.0), foothold_regions=np.full((1, 2, 2), np.nan))
+    np.testing.assert_allclose(free2.footholds, free.footholds, atol=1e-4)
+    with pytest.raises(ValueError, match="foothold_regions"):
+        mpc.solve(x0, foothold_regions=np.zeros((3, 2, 2)))
+    with pytest.raises(ValueError, match="lo <= hi"):
+        mpc.solve(x0, foothold_regions=box[::-1][None])

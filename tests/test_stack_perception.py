@@ -31,3 +31,31 @@ def test_swing_leg_in_view_is_not_terrain(sim, hip_pitch, knee):
         above_ground[self_filter] = int(np.sum(hm.heights[hm.known] > 0.02))
     assert above_ground[False] > 10  # the oracle can fail: without the filter the leg is in the map
     assert above_ground[True] == 0
+
+
+def test_safe_region_with_side_filter():
+    """The stack's safe box for a foothold in a pothole: every centre in it safe (whole foot on level
+    steppable cells, ``perception.regions``), and with ``side`` all on the swing foot's side of the stance
+    foot by the minimum width (the nearest safe cell alone was often across the stance foot)."""
+    from perception.regions import safe_centre_mask
+
+    perception = PerceptionModule(StackConfig(perception=True))
+    planner = perception.planner
+    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    raw = np.where((np.abs(X - 0.6) < 0.125) & (np.abs(Y - 0.0) < 0.125), -0.05, 0.0)
+    pmap = planner._publish(raw, hm.counts, hm.origin, pmap.reach)
+    mask = safe_centre_mask(pmap, 0.12, 0.03, 0.0)
+    want = np.array([0.6, -0.05])  # a right foot in the middle of the hole's floor (too small for the foot)
+    stance_left = np.array([0.45, 0.13])
+    plain = perception.safe_region(want, 0.0, 0.12, 0.1)
+    sided = perception.safe_region(want, 0.0, 0.12, 0.1, side=(stance_left, -1.0, 0.15))
+    for r in (plain, sided):
+        assert r is not None and r.moved
+        gx = np.arange(r.lo[0], r.hi[0] + 1e-9, hm.cell_size)
+        gy = np.arange(r.lo[1], r.hi[1] + 1e-9, hm.cell_size)
+        iy, ix, inside = hm.cell_index(np.stack(np.meshgrid(gx, gy), -1).reshape(-1, 2))
+        assert inside.all() and mask[iy, ix].all()
+    assert sided.hi[1] <= stance_left[1] - 0.15 + 1e-9
+    assert sided.distance >= plain.distance

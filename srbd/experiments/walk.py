@@ -5,7 +5,8 @@
 MPC, on by default), ``--perception`` (depth camera -> foothold planner -> MPC footholds and ground
 heights, on by default), an optional lateral push (``--push-force`` N for ``--push-duration`` s at
 ``--push-time`` s), ``--stack "key=value,..."`` for any other ``StackConfig`` field (default
-``WALK_STACK + WALK_RESIDUALS`` of :mod:`srbd.closed_loop`: 3-mode horizon, wide lateral reach box, residual
+``WALK_STACK + WALK_RESIDUALS`` of :mod:`srbd.closed_loop`: 3-mode horizon, wide lateral reach box, a weight
+on the CoM's lateral position, residual
 as a translational offset; ``--terrain-adapt true`` appends ``WALK_TERRAIN``: CoM height reference ramped
 across terrain steps, foothold heights at the optimized footholds, step-aware swing, whole-foot
 steppability). Fed as the full affine ``(Â, B̂, b̂)``, the report's way
