@@ -9,8 +9,9 @@ heights, on by default), an optional lateral push (``--push-force`` N for ``--pu
 on the CoM's lateral position, residual
 as a translational offset; ``--terrain-adapt true`` appends ``WALK_TERRAIN``: CoM height reference ramped
 across terrain steps, foothold heights at the optimized footholds, step-aware swing, whole-foot
-steppability). Fed as the full affine ``(Â, B̂, b̂)``, the report's way
-(``--stack "stance_force=track,com_tracking=true"``), the residual makes the MPC diverge within a few steps).
+steppability). ``--residual-use affine`` feeds the residual the report's way, the full affine ``(Â, B̂, b̂)``
+in every row, instead of ``WALK_RESIDUALS`` (it makes the MPC diverge within a few steps);
+``--impact-handling downweight|skip``: the estimator's treatment of the samples right after a touchdown.
 Writes ``walk.png`` (path, footholds, speed, height), ``walk.gif`` (chase camera) and the per-tick log.
 Metrics: ``fell``, ``duration_s``, ``steps``, ``distance_m``, ``mean_speed`` (after the take-over),
 ``commanded_speed``, ``lateral_drift_m`` (CoM y from the take-over to the end), foothold errors,
@@ -46,6 +47,8 @@ class Config:
     gif_fps: float = 10.0
     stack: str | None = None
     terrain_adapt: bool = False
+    residual_use: str = "offset"
+    impact_handling: str = "none"
 
     @classmethod
     def quick(cls) -> Config:
@@ -54,6 +57,10 @@ class Config:
     def __post_init__(self):
         if self.terrain not in TERRAINS:
             raise ValueError(f"terrain must be one of {TERRAINS}, got {self.terrain!r}")
+        if self.residual_use not in ("offset", "affine"):
+            raise ValueError(f"residual_use must be 'offset' or 'affine', got {self.residual_use!r}")
+        if self.impact_handling not in ("none", "downweight", "skip"):
+            raise ValueError(f"impact_handling must be none/downweight/skip, got {self.impact_handling!r}")
         if not self.duration > 0 or not self.gif_fps > 0 or self.push_duration < 0:
             raise ValueError("need duration > 0, gif_fps > 0, push_duration >= 0")
 
@@ -92,7 +99,10 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         tracking_metrics,
     )
 
-    overrides = WALK_STACK + "," + WALK_RESIDUALS if config.stack is None else config.stack
+    residuals = WALK_RESIDUALS if config.residual_use == "offset" else "residual_use=affine"
+    overrides = WALK_STACK + "," + residuals if config.stack is None else config.stack
+    if config.impact_handling != "none":
+        overrides = overrides + f",impact_handling={config.impact_handling}"
     if config.terrain_adapt:
         overrides = overrides + "," + WALK_TERRAIN
     out = Path(out)  # the closed loop is deterministic: the seed is only recorded
