@@ -268,12 +268,14 @@ class LowLevelPlan:
 
 @dataclass
 class OscStats:
-    """Per-run counters: ticks, QP path counts (KKT fast path, active set, Clarabel, failed), torque clips;
-    per-tick wall time (s) of the last ``max_times`` ticks (a bounded buffer, so long runs do not grow)."""
+    """Per-run counters: ticks, QP path counts (KKT fast path, active set — of which ``active_set_warm``
+    settled by the previous tick's active set —, Clarabel, failed), torque clips; per-tick wall time (s) of
+    the last ``max_times`` ticks (a bounded buffer, so long runs do not grow)."""
 
     ticks: int = 0
     fast: int = 0
     active_set: int = 0
+    active_set_warm: int = 0
     fallback: int = 0
     failed: int = 0
     clipped: int = 0
@@ -287,7 +289,7 @@ class OscStats:
         t = np.asarray(self.times) if self.times else np.zeros(1)
         return {
             "ticks": self.ticks, "fast_path": self.fast, "active_set": self.active_set,
-            "clarabel_fallback": self.fallback,
+            "active_set_warm": self.active_set_warm, "clarabel_fallback": self.fallback,
             "infeasible": self.failed, "torque_clipped": self.clipped, "feasible_all": self.failed == 0,
             "tick_time_median_ms": float(np.median(t) * 1e3),
             "tick_time_p99_ms": float(np.percentile(t, 99) * 1e3),
@@ -1006,6 +1008,7 @@ class LowLevelController:
             elif cfg.stance_force == "jacobian":
                 fixed = self.stance_torques(foot, plan.force, plan.moment, plan.moment_axes)
 
+        warm_hits = self.qp.warm_hits
         sol = self.qp.solve(self.M, self.h, self.S, Jc, dc, Jl, dl, tasks, self.tau_limit,
                             force_rows=force_rows, fixed_tau=fixed, force_scale=self.mass * 9.81 / 2,
                             basis=basis)
@@ -1015,6 +1018,7 @@ class LowLevelController:
             st.fast += 1
         elif sol.path == "active-set":
             st.active_set += 1
+            st.active_set_warm += self.qp.warm_hits - warm_hits
         elif sol.ok:
             st.fallback += 1
         else:
