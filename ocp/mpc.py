@@ -39,6 +39,8 @@ class MpcSolution:
     ``status``: normalized solver status (or "invalid_input"); ``shifted``: this is the previous plan
     shifted in time because this solve failed; ``solve_time``: wall time of the whole step (parameters,
     refresh, solve, unpacking), with ``refresh_time`` and ``solver_time`` (solver-reported) in it.
+    ``objective``: the QP's ½wᵀPw + qᵀw; ``cost``: the full transcribed cost (objective + the constant the
+    QP drops), comparable between solves with different references, grounds or foothold boxes.
     """
 
     x: np.ndarray
@@ -55,6 +57,7 @@ class MpcSolution:
     shifted: bool = False
     iterations: int = 0
     objective: float = float("nan")
+    cost: float = float("nan")
     refresh_time: float = 0.0
     solver_time: float = 0.0
     info: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
@@ -358,7 +361,8 @@ class SrbdMpc:
             stances=plan.stances, interval_mode=plan.interval_mode.copy(), status=result.status,
             solve_time=time.perf_counter() - start, swing_target=footholds[1].copy(),
             touchdown_time=plan.touchdown_time, shifted=False, iterations=result.iterations,
-            objective=result.objective, refresh_time=refreshed - start, solver_time=result.solver_time,
+            objective=result.objective, cost=result.objective + self.qp.cost_constant(),
+            refresh_time=refreshed - start, solver_time=result.solver_time,
             info=MappingProxyType({
                 "raw_status": result.raw_status, "dropped_residual": info["dropped_residual"],
                 "w": result.w, "y": result.y,

@@ -224,6 +224,13 @@ class CollocationQp:
         self.refresh_function = ca.Function(
             "mpc_qp", inputs, [jac, b_expr, q_expr], list(names), ["A", "b", "q"]
         )
+        # the cost at w = 0 (the constant the QP drops): objective + constant is the full cost, comparable
+        # between problems with different references or foothold boxes
+        cost_inputs = [k for k in names if ca.depends_on(ca.substitute(cost, w, ca.SX.zeros(self.n)), sym[k])]
+        self.constant_function = ca.Function(
+            "mpc_J0", [sym[k] for k in cost_inputs], [ca.substitute(cost, w, ca.SX.zeros(self.n))],
+            cost_inputs, ["J0"])
+        self._cost_inputs = tuple(cost_inputs)
         if ca.depends_on(hess, ca.vertcat(*[ca.vec(v) for v in inputs])):
             raise RuntimeError("internal: the Hessian must not depend on the parameters")
         hess_fun = ca.Function("mpc_P", [], [ca.triu(ca.sparsify(hess))])
@@ -272,6 +279,11 @@ class CollocationQp:
     def refresh(self) -> None:
         """Evaluate ``A_data``, ``b``, ``q`` from the current parameter arrays (in place, no allocation)."""
         self._eval()
+
+    def cost_constant(self) -> float:
+        """The cost at w = 0 for the current parameters (½wᵀPw + qᵀw + this = the transcribed cost)."""
+        # a (rows, cols) parameter array is the column-major (cols, rows) symbol's buffer: pass its transpose
+        return float(self.constant_function(*[self.params[k].T for k in self._cost_inputs]))
 
     def qp_data(self) -> QpData:
         """Copy of the current QP."""

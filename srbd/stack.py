@@ -90,6 +90,8 @@ class StackConfig:
     ``foothold_region`` (m, perception with ``foothold_footprint`` > 0: > 0 gives the MPC, instead of one
     pinned safe point, a box of safe foot centres (``perception.regions``) of at most this half-size about
     the nearest safe cell, inside which it optimizes the foothold; 0 = the pinned point),
+    ``foothold_region_choice`` (with ``foothold_region``: also the nearest safe boxes ahead, behind, left and
+    right of the MPC's foothold, one QP each, the lowest MPC cost wins),
     ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
     touchdown from contact forces; False = on the schedule only),
@@ -132,6 +134,7 @@ class StackConfig:
     foothold_min_width: float = 0.0
     foothold_retries: int = 0
     foothold_region: float = 0.0
+    foothold_region_choice: bool = False
     swing_duration: float | None = None
     use_contact: bool = True
     freeze_fraction: float = 0.7
@@ -391,6 +394,14 @@ class PerceptionModule:
         the heading ``yaw``, ±3 cm across, on steppable cells level to 1 cm), or None. ``side``:
         ``(stance_foot_xy, sign, min_width)`` keeps only centres at least ``min_width`` m across the heading
         on the ``sign`` side (+1 left) of the stance foot."""
+        regions = self.safe_regions(xy, yaw, half_length, max_half_size, side, directions=False)
+        return regions[0] if regions else None
+
+    def safe_regions(self, xy, yaw: float, half_length: float, max_half_size: float, side=None,
+                     directions: bool = True) -> list:
+        """:meth:`safe_region`, then (``directions``) the nearest safe box ahead of, behind, left and right of
+        ``xy`` (half-planes in the heading frame), duplicates (seeds within 4 cm) dropped: the candidates
+        among which the MPC's cost chooses. Empty without a safe cell in reach."""
         from perception.regions import safe_centre_mask, safe_region
 
         pmap = self.planner.map
@@ -399,12 +410,22 @@ class PerceptionModule:
             self._mask = safe_centre_mask(pmap, half_length, 0.03, yaw)
             self._mask_map, self._mask_key = pmap, key
         mask = self._mask
+        X, Y = pmap.height_map.centers()
         if side is not None:
             foot, sign, width = side
-            X, Y = pmap.height_map.centers()
             lateral = -np.sin(yaw) * (X - foot[0]) + np.cos(yaw) * (Y - foot[1])
             mask = mask & (sign * lateral >= width)
-        return safe_region(pmap, xy, mask, max_move=0.3, max_half_size=max_half_size)
+        first = safe_region(pmap, xy, mask, max_move=0.3, max_half_size=max_half_size)
+        out = [] if first is None else [first]
+        if not directions or first is None or not first.moved:
+            return out
+        along = np.cos(yaw) * (X - xy[0]) + np.sin(yaw) * (Y - xy[1])
+        across = -np.sin(yaw) * (X - xy[0]) + np.cos(yaw) * (Y - xy[1])
+        for half_plane in (along > 0, along < 0, across > 0, across < 0):
+            r = safe_region(pmap, xy, mask & half_plane, max_move=0.3, max_half_size=max_half_size)
+            if r is not None and all(np.linalg.norm(r.centre[:2] - c.centre[:2]) > 0.04 for c in out):
+                out.append(r)
+        return out
 
     def height_fn(self, default: float):
         if self.planner is None:
@@ -757,20 +778,33 @@ class ControllerStack:
             if cfg.foothold_min_width > 0:
                 side = (np.asarray(stance_foot, float)[:2], 1.0 if mode == "right" else -1.0,
                         cfg.foothold_min_width)
-            region = perception.safe_region(target[:2], yaw, cfg.foothold_footprint, cfg.foothold_region,
-                                            side)
-            if region is not None:
+            regions = perception.safe_regions(target[:2], yaw, cfg.foothold_footprint, cfg.foothold_region,
+                                              side, directions=cfg.foothold_region_choice)
+            if regions:
+                region = regions[0]
                 if not region.moved and not (
                         cfg.foothold_height_at_target and abs(region.centre[2] - target[2]) > 0.005):
                     return  # the MPC's own foothold is safe
                 perception.moved += int(region.moved)
-                replanned = self.mpc.update(
-                    t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals, ground,
-                    np.array([[np.nan, np.nan, region.centre[2]]]), self._liftoff_ground,
-                    foothold_regions=np.stack([region.lo, region.hi])[None])
-                if replanned.ok:
+
+                def plan_in(r):
+                    return self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t),
+                                           residuals, ground, np.array([[np.nan, np.nan, r.centre[2]]]),
+                                           self._liftoff_ground,
+                                           foothold_regions=np.stack([r.lo, r.hi])[None])
+
+                # each candidate box is one QP; the MPC's own cost picks the box (a region choice by
+                # enumeration, as mixed-integer footstep planners do with few regions)
+                costs = []
+                for r in regions:
+                    sol_r = plan_in(r)
+                    costs.append(sol_r.cost if sol_r.ok else np.inf)
+                best = int(np.argmin(costs))
+                if np.isfinite(costs[best]):
+                    if best != len(regions) - 1:
+                        plan_in(regions[best])  # leave the chosen plan as the MPC's current one
                     return
-                # the box re-plan is infeasible: pin its seed, as without regions
+                # every box re-plan is infeasible: pin the nearest seed, as without regions
                 self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals, ground,
                                 region.centre[None, :], self._liftoff_ground)
                 return

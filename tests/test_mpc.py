@@ -487,3 +487,23 @@ def test_foothold_region(model, params):
         mpc.solve(x0, foothold_regions=np.zeros((3, 2, 2)))
     with pytest.raises(ValueError, match="lo <= hi"):
         mpc.solve(x0, foothold_regions=box[::-1][None])
+
+
+def test_full_cost_is_the_transcribed_cost(model):
+    """``MpcSolution.cost`` = the cost recomputed in numpy from the plan (states, inputs, footholds) against
+    the reference, weights and nominal footholds; unlike ``objective`` it does not depend on which constant
+    the QP dropped (a different ground height changes the reference)."""
+    cfg = MpcConfig(n_modes=3)
+    mpc = SrbdMpc(model, cfg)
+    x0, _, _ = model.nominal("left")
+    for ground in (0.0, 0.05):
+        sol = mpc.solve(x0, velocity=(0.3, 0.0), ground_height=ground)
+        prm = mpc.qp.params
+        xdes, uref, rnom = (np.asarray(prm[k]) for k in ("xdes", "uref", "rnom"))  # (T, 12), (T, 5), (M-1, 3)
+        scale = mpc.qp.input_scale
+        q, qf, r = np.array(cfg.q_diag), np.array(cfg.qf_diag), np.array(cfg.r_diag)
+        dx = sol.x - xdes
+        du = sol.u / scale - uref  # the QP's inputs and their reference are scaled
+        want = np.sum(dx ** 2 * q) + np.sum(dx[-1] ** 2 * qf) + np.sum(du ** 2 * r)  # every knot, plus final
+        want += cfg.foothold_weight * np.sum((sol.footholds[1:, :2] - rnom[:, :2]) ** 2)
+        assert sol.cost == pytest.approx(want, rel=1e-6)
