@@ -101,3 +101,21 @@ def test_swing_step_profile_derivatives_and_edge_clearance(dz):
         pos, vel, _ = swing_trajectory(p0, p1, 0.0, 0.35, t, 0.08, step_profile=True)
         np.testing.assert_allclose(pos, p, atol=1e-6)
         np.testing.assert_allclose(vel, 0.0, atol=1e-4)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("terrain,min_steppable", [("steps", 1.0), ("potholes", 0.95)])
+def test_walk_terrain_with_perception(tmp_path, terrain, min_steppable):
+    """Issue 11 on terrain, the `walk` experiment with perception and the terrain options (20 s at 0.5 m/s):
+    no fall, at least 20 steps, the speed within 0.1 m/s of the command, and the footholds on cells the map
+    called steppable when the foot landed (all on the 5 cm steps; potholes seed 0: 56 of 57 when measured)
+    and level under the whole foot by the terrain's ground truth."""
+    from srbd.experiments import walk
+
+    m = walk.run(walk.Config(terrain=terrain, duration=20.0, gif=False, terrain_adapt=True), tmp_path, seed=0,
+                 progress=False)
+    assert not m["fell"], m["fall_reason"]
+    assert m["steps"] >= 20
+    assert abs(m["speed_error"]) < 0.1
+    assert m["footholds_steppable_fraction"] >= min_steppable
+    assert m["footholds_on_flat_fraction"] >= min_steppable
