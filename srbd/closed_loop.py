@@ -81,10 +81,17 @@ class ClosedLoopResult:
     osc_stats: dict
     log_dir: str | None = None
     extra: dict = field(default_factory=dict)
+    cpu_time_s: float = float("nan")
 
     @property
     def real_time_factor(self) -> float:
         return self.duration_s / self.wall_time_s if self.wall_time_s > 0 else float("nan")
+
+    @property
+    def real_time_factor_cpu(self) -> float:
+        """Simulated over process CPU time: the real-time factor on an idle core (the wall-clock one
+        mostly measures the other jobs on a shared machine)."""
+        return self.duration_s / self.cpu_time_s if self.cpu_time_s > 0 else float("nan")
 
     def touchdown_times(self) -> np.ndarray:
         """Times (s) of the FSM's touchdown switches (contact-detected or scheduled)."""
@@ -104,6 +111,7 @@ class ClosedLoopResult:
             "timing_s": dict(self.timings),
             "timing_share": {k: v / total for k, v in self.timings.items()} if total > 0 else {},
             "wall_time_s": self.wall_time_s, "real_time_factor": self.real_time_factor,
+            "cpu_time_s": self.cpu_time_s, "real_time_factor_cpu": self.real_time_factor_cpu,
             "osc": self.osc_stats,
         }
 
@@ -140,6 +148,7 @@ def run_closed_loop(stack: ControllerStack, sim, duration: float, log_dir: Path 
     timers = stack.timers
     zeros3, zeros5, zeros12 = np.zeros(3), np.zeros(5), np.zeros(12)
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     pushed = False
     try:
         for tick in tqdm(range(n), disable=not progress, desc=desc, mininterval=1.0):
@@ -202,6 +211,7 @@ def run_closed_loop(stack: ControllerStack, sim, duration: float, log_dir: Path 
         if logger is not None:
             logger.close()
     wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
     log = {k: np.stack(v) if v else np.zeros((0,)) for k, v in buf.items()}
     timings = {k: float(v) for k, v in timers.seconds.items()}
     timings["other"] = max(wall - sum(timings.values()), 0.0)
@@ -210,7 +220,7 @@ def run_closed_loop(stack: ControllerStack, sim, duration: float, log_dir: Path 
         fall_reason=sim.fall_reason, steps=int(stack.gait.fsm.steps), fsm_events=list(stack.gait.fsm.events),
         contact_events=list(sim.events), touchdowns=list(stack.touchdowns), timings=timings, wall_time_s=wall,
         mpc_solves=stack.mpc.solves, mpc_failures=stack.mpc.failures, osc_stats=stack.osc.stats.summary(),
-        log_dir=None if log_dir is None else str(log_dir),
+        log_dir=None if log_dir is None else str(log_dir), cpu_time_s=cpu,
     )
 
 

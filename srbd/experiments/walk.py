@@ -17,7 +17,7 @@ Metrics: ``fell``, ``duration_s``, ``steps``, ``distance_m``, ``mean_speed`` (af
 ``commanded_speed``, ``lateral_drift_m`` (CoM y from the take-over to the end), foothold errors,
 footholds on steppable cells (perception's map when the foot landed)
 and on flat ground (terrain truth), ``touchdown_log`` (per touchdown: t, foot, landed x y z, target x y z,
-steppable, flat), timing shares, real-time factor.
+steppable, flat), timing shares, real-time factor (wall clock; ``real_time_factor_cpu`` in CPU time).
 """
 
 from __future__ import annotations
@@ -191,7 +191,8 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         **tracking_metrics(result, t_start),
         "mpc_solves": result.mpc_solves, "mpc_failures": result.mpc_failures,
         "timing_share": summary["timing_share"], "timing_s": summary["timing_s"],
-        "real_time_factor": summary["real_time_factor"], "terrain": terrain.name,
+        "real_time_factor": summary["real_time_factor"],
+        "real_time_factor_cpu": summary["real_time_factor_cpu"], "terrain": terrain.name,
         "push": None if push is None else {"time": push[0], "force": push[1].tolist(), "duration": push[2]},
         "stack_overrides": overrides, "stack_config": scfg.to_dict(),
     }
