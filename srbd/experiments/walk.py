@@ -1,6 +1,7 @@
 """Walking with the stack (MPC + OSC + perception, residual learning optional) on a terrain: the main job.
 
-``--terrain`` flat / steps / potholes / random_blocks (``blocks``), ``--terrain-seed`` for the random ones,
+``--terrain`` flat / steps (5 then 10 cm up, then down, 0.6 m treads) / stairs (the same three times) /
+potholes / random_blocks (``blocks``), ``--terrain-seed`` for the random ones,
 ``--speed`` (m/s along +x), ``--duration`` (s), ``--residuals`` (feed the online residual estimate to the
 MPC, on by default), ``--perception`` (depth camera -> foothold planner -> MPC footholds and ground
 heights, on by default), an optional lateral push (``--push-force`` N for ``--push-duration`` s at
@@ -29,7 +30,7 @@ import numpy as np
 
 from srbd.experiments.common import experiment_main
 
-TERRAINS = ("flat", "steps", "potholes", "random_blocks", "blocks")
+TERRAINS = ("flat", "steps", "stairs", "potholes", "random_blocks", "blocks")
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,8 @@ def make_terrain(name: str, seed: int):
         return Terrain.flat()
     if name == "steps":
         return Terrain.steps()
+    if name == "stairs":  # the steps three times over: 12 edges of 5 cm, up and down, from x = 1 to 8.2 m
+        return Terrain.steps(heights=(0.05, 0.10, 0.05, 0.0) * 3)
     if name == "potholes":
         return Terrain.potholes(seed=seed)
     return Terrain.random_blocks(seed=seed)
