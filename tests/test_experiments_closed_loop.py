@@ -17,7 +17,7 @@ SPECS = Path(__file__).resolve().parents[1] / "srbd" / "experiments" / "specs"
 
 def test_sweep_spec_fields_exist():
     for spec_name, module in (("residual_accuracy_grid.yaml", residual_accuracy),
-                              ("walk_terrain_push.yaml", walk)):
+                              ("walk_terrain_push.yaml", walk), ("walk_push.yaml", walk)):
         spec = yaml.safe_load((SPECS / spec_name).read_text())
         names = {f.name for f in dataclasses.fields(module.Config)}
         assert set(spec.get("grid", {})) <= names, spec_name
@@ -25,6 +25,13 @@ def test_sweep_spec_fields_exist():
     assert walk.Config(terrain="random_blocks").terrain == "random_blocks"
     with pytest.raises(ValueError):
         walk.Config(terrain="lava")
+    with pytest.raises(ValueError, match="residual_use"):
+        walk.Config(residual_use="both")
+    with pytest.raises(ValueError, match="impact_handling"):
+        walk.Config(impact_handling="ignore")
+    stairs = walk.make_terrain("stairs", 0)
+    edges = np.flatnonzero(np.abs(np.diff(stairs.height(np.linspace(0.0, 9.0, 9001), np.zeros(9001)))) > 0.02)
+    assert len(edges) == 12  # 5 cm up and down, three times
 
 
 def _run(module, name, tmp_path):
