@@ -92,6 +92,12 @@ class StackConfig:
     the nearest safe cell, inside which it optimizes the foothold; 0 = the pinned point),
     ``foothold_region_choice`` (with ``foothold_region``: also the nearest safe boxes ahead, behind, left and
     right of the MPC's foothold, one QP each, the lowest MPC cost wins),
+    ``lane_offsets`` (m, perception: candidate lateral offsets of the reference path; () = off): at every
+    map update the path moves to the offset whose two foot lines (± the nominal half step width,
+    ± ``lane_clearance`` m) stay free of measured not-steppable cells furthest ahead of the CoM (up to
+    ``lane_lookahead`` m; ties to the offset nearest to 0 and to the current one), at most ``lane_rate`` m/s
+    sideways (a one-dimensional path
+    planner round the holes: one-step foothold repair cannot clear a hole that blocks a foot's line),
     ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
     touchdown from contact forces; False = on the schedule only),
@@ -135,6 +141,10 @@ class StackConfig:
     foothold_retries: int = 0
     foothold_region: float = 0.0
     foothold_region_choice: bool = False
+    lane_offsets: tuple[float, ...] = ()
+    lane_lookahead: float = 1.0
+    lane_rate: float = 0.2
+    lane_clearance: float = 0.06
     swing_duration: float | None = None
     use_contact: bool = True
     freeze_fraction: float = 0.7
@@ -187,6 +197,12 @@ class StackConfig:
             raise ValueError(f"control_decimation must be a positive integer, got {self.control_decimation}")
         if not (np.isfinite(self.foothold_min_width) and self.foothold_min_width >= 0):
             raise ValueError(f"foothold_min_width must be >= 0 m, got {self.foothold_min_width}")
+        object.__setattr__(self, "lane_offsets", tuple(float(d) for d in np.atleast_1d(self.lane_offsets)))
+        if not all(np.isfinite(self.lane_offsets)):
+            raise ValueError(f"lane_offsets must be finite (m), got {self.lane_offsets}")
+        for name in ("lane_lookahead", "lane_rate", "lane_clearance"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not (np.isfinite(self.foothold_region) and self.foothold_region >= 0):
             raise ValueError(f"foothold_region must be >= 0 m, got {self.foothold_region}")
         if int(self.foothold_retries) != self.foothold_retries or self.foothold_retries < 0:
@@ -519,6 +535,7 @@ class MpcModule:
 
     def reset(self) -> None:
         self.mpc.reset()
+        self.lane_velocity = 0.0  # m/s: the reference path's sideways speed while it changes lane
         self.solution = None
         self.t_solve = -np.inf
         self.solves = 0
@@ -530,7 +547,7 @@ class MpcModule:
 
     def update(self, t: float, x, stance: str, phase: float, stance_foot, reference_xy, residuals,
                ground_height, footholds, previous_ground=None, foothold_regions=None):
-        velocity = (self.config.speed, self.config.lateral_speed)
+        velocity = (self.config.speed, self.config.lateral_speed + self.lane_velocity)
         sol = self.mpc.solve(x, phase=phase, stance=stance, stance_foot=stance_foot, velocity=velocity,
                              residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
                              footholds=footholds, previous_ground=previous_ground,
@@ -598,6 +615,10 @@ class ControllerStack:
         self._prev_mode = "double"
         self._target_frozen = None
         self._liftoff_ground = None
+        self.lane_target = 0.0
+        self.lane_offset = 0.0
+        self._lane_time = None
+        self.lane_changes = 0
         if sim is not None:
             q, v = sim.state()
             self.osc.set_nominal(q)
@@ -607,10 +628,54 @@ class ControllerStack:
             self.perception.prime(self.home, ground)
 
     def reference_xy(self, t: float) -> np.ndarray:
-        """Desired CoM (x, y) now: the start position moving with the command from the MPC's take-over."""
+        """Desired CoM (x, y) now: the start position moving with the command from the MPC's take-over
+        (plus the lane offset in y, ``lane_offsets``)."""
         cfg = self.config
         tau = max(t - cfg.start_time, 0.0)
-        return self.home + np.array([cfg.speed, cfg.lateral_speed]) * tau
+        out = self.home + np.array([cfg.speed, cfg.lateral_speed]) * tau
+        if cfg.lane_offsets:
+            out[1] += self._advance_lane(t)
+        return out
+
+    def _advance_lane(self, t: float) -> float:
+        """The lane offset (m) at ``t``: towards the chosen lane at most ``lane_rate`` m/s."""
+        if self._lane_time is not None and t > self._lane_time:
+            step = self.config.lane_rate * (t - self._lane_time)
+            self.lane_offset += float(np.clip(self.lane_target - self.lane_offset, -step, step))
+            gap = self.lane_target - self.lane_offset
+            self.mpc.lane_velocity = float(np.sign(gap)) * self.config.lane_rate if abs(gap) > 1e-9 else 0.0
+        if self._lane_time is None or t > self._lane_time:
+            self._lane_time = t
+        return self.lane_offset
+
+    def choose_lane(self, t: float, com_xy) -> float:
+        """Pick the lane (``lane_offsets``) from the current map: the one whose foot lines stay clear of
+        measured not-steppable cells furthest ahead (up to ``lane_lookahead``); returns its offset (m)."""
+        cfg = self.config
+        pmap = self.perception.planner.map if self.perception.planner is not None else None
+        if not cfg.lane_offsets or pmap is None or self.home is None:
+            return self.lane_target
+        hm = pmap.height_map
+        X, Y = hm.centers()
+        blocked = hm.known & ~pmap.steppable
+        ahead = (X >= com_xy[0] - 0.1) & (X <= com_xy[0] + cfg.lane_lookahead)
+        half = 0.5 * abs(float(self.params.feet[0, 1] - self.params.feet[1, 1]))
+        base_y = self.home[1] + cfg.lateral_speed * max(t - cfg.start_time, 0.0)
+        candidates = sorted(cfg.lane_offsets, key=lambda d: abs(d) + abs(d - self.lane_target))
+        # how far ahead each lane stays clear (capped at the look-ahead); the clearest wins, ties (within
+        # 5 cm) go to the lane nearest to 0 and to the current one
+        clear = []
+        for d in candidates:
+            band = ahead & blocked & ((np.abs(Y - (base_y + d + half)) <= cfg.lane_clearance)
+                                      | (np.abs(Y - (base_y + d - half)) <= cfg.lane_clearance))
+            clear.append(min(float((X[band] - com_xy[0]).min()), cfg.lane_lookahead) if band.any()
+                         else cfg.lane_lookahead)
+        best = max(clear)
+        d = next(d for d, c in zip(candidates, clear) if c >= best - 0.05)
+        if d != self.lane_target:
+            self.lane_changes += 1
+        self.lane_target = float(d)
+        return self.lane_target
 
     def reference_state(self, t: float) -> np.ndarray:
         """The MPC's desired state now (12): reference CoM xy, stance-foot height + CoM height, level
@@ -715,6 +780,8 @@ class ControllerStack:
         # perception
         tp = time.perf_counter()
         if sim is not None and self.perception.update(t, sim, float(stance_foot[2])):
+            if cfg.lane_offsets:
+                self.choose_lane(t, obs.x[:2])
             timers.add("perception", time.perf_counter() - tp)
         # MPC
         self.mpc.solved_now = False

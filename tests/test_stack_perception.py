@@ -59,3 +59,38 @@ def test_safe_region_with_side_filter():
         assert inside.all() and mask[iy, ix].all()
     assert sided.hi[1] <= stance_left[1] - 0.15 + 1e-9
     assert sided.distance >= plain.distance
+
+
+def test_lane_choice_clears_both_foot_lines():
+    """``lane_offsets``: with a hole on the left foot's line ahead, the path moves to the offset nearest to 0
+    whose two foot lines (± half the step width ± the clearance) are free of not-steppable cells ahead —
+    checked by brute force over the map's cells — and moves there at ``lane_rate``."""
+    from srbd.stack import ControllerStack
+
+    offsets = (0.0, 0.15, -0.15, 0.3, -0.3)
+    stack = ControllerStack(StackConfig(perception=True, lane_offsets=offsets, lane_rate=0.2))
+    stack.home = np.array([0.0, 0.0])
+    planner = stack.perception.planner
+    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y - 0.12) < 0.125)
+    pmap = planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+    t0 = stack.config.start_time
+    d = stack.choose_lane(t0, np.array([0.0, 0.0]))
+    half = 0.5 * abs(stack.params.feet[0, 1] - stack.params.feet[1, 1])
+    blocked = hm.known & ~pmap.steppable
+    ahead = (X >= -0.1) & (X <= stack.config.lane_lookahead)
+
+    def free(off):
+        lines = (np.abs(Y - (off + half)) <= 0.06) | (np.abs(Y - (off - half)) <= 0.06)
+        return not blocked[ahead & lines].any()
+
+    assert not free(0.0) and free(d)
+    assert all(not free(o) for o in offsets if abs(o) < abs(d))
+    # the reference path moves towards the lane at lane_rate
+    y0 = stack.reference_xy(t0)[1]
+    y1 = stack.reference_xy(t0 + 0.5)[1]
+    assert y0 == pytest.approx(0.0) and y1 == pytest.approx(np.sign(d) * min(0.1, abs(d)))
+    with pytest.raises(ValueError, match="lane_rate"):
+        StackConfig(lane_rate=0.0)
