@@ -53,12 +53,14 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot"
 # queried at the nominal one: a foot 10 cm before a step was sent 5 cm too high), the swing foot up before
 # over a step and over before down, and the whole foot (±12 cm along the heading) on steppable level cells
 # (a centre 4 cm past an edge put the heel on it).
-# On potholes, moving one foothold at a time round a hole that blocks a foot's line set off a lateral
-# stagger (3 of 5 terrain seeds walked 20 s); the lane planner (lane_offsets) moves the whole path sideways
-# to foot lines that stay clear ahead, with a stiffer pull to the path (lateral position weight 50): 5 of 5.
+# On potholes, moving one foothold at a time round a hole that blocks a foot's line sets off a lateral
+# stagger; the lane planner (lane_offsets) moves the whole path sideways to foot lines that stay clear
+# ahead, with a stiffer pull to the path (lateral position weight 50) that asks for at most 10 cm of
+# sideways correction at once (lateral_error_limit: the CoM lags a lane change, and correcting the whole
+# lag at once threw the robot over).
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
-                "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45")
+                "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1")
 
 FIELDS = ("t", "x", "xdot", "mode", "contact", "sample", "r", "u", "foot", "force", "cop", "pred_nominal",
           "pred_dense", "pred_sparse", "u_cmd", "xdes", "xref", "swing_target", "mpc_solved", "mpc_ok",

@@ -98,6 +98,9 @@ class StackConfig:
     ``lane_lookahead`` m; ties to the offset nearest to 0 and to the current one), at most ``lane_rate`` m/s
     sideways (a one-dimensional path
     planner round the holes: one-step foothold repair cannot clear a hole that blocks a foot's line),
+    ``lateral_error_limit`` (m; None = off): the MPC's reference CoM y is clipped to within this of the
+    measured CoM y (a carrot: a lane change or a drift asks for at most this much sideways correction
+    at once; the lagging CoM otherwise built up a 0.5 m error that the MPC then corrected with a fall),
     ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
     touchdown from contact forces; False = on the schedule only),
@@ -145,6 +148,7 @@ class StackConfig:
     lane_lookahead: float = 1.0
     lane_rate: float = 0.2
     lane_clearance: float = 0.06
+    lateral_error_limit: float | None = None
     swing_duration: float | None = None
     use_contact: bool = True
     freeze_fraction: float = 0.7
@@ -200,6 +204,9 @@ class StackConfig:
         object.__setattr__(self, "lane_offsets", tuple(float(d) for d in np.atleast_1d(self.lane_offsets)))
         if not all(np.isfinite(self.lane_offsets)):
             raise ValueError(f"lane_offsets must be finite (m), got {self.lane_offsets}")
+        if self.lateral_error_limit is not None and not (
+                np.isfinite(self.lateral_error_limit) and self.lateral_error_limit > 0):
+            raise ValueError(f"lateral_error_limit must be None or > 0 m, got {self.lateral_error_limit}")
         for name in ("lane_lookahead", "lane_rate", "lane_clearance"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -637,6 +644,15 @@ class ControllerStack:
             out[1] += self._advance_lane(t)
         return out
 
+    def _mpc_reference(self, t: float, x) -> np.ndarray:
+        """The reference CoM (x, y) given to the MPC: :meth:`reference_xy`, with y clipped to within
+        ``lateral_error_limit`` of the measured CoM y."""
+        ref = self.reference_xy(t)
+        limit = self.config.lateral_error_limit
+        if limit is not None:
+            ref[1] = float(np.clip(ref[1], x[1] - limit, x[1] + limit))
+        return ref
+
     def _advance_lane(self, t: float) -> float:
         """The lane offset (m) at ``t``: towards the chosen lane at most ``lane_rate`` m/s."""
         if self._lane_time is not None and t > self._lane_time:
@@ -800,8 +816,8 @@ class ControllerStack:
             ground = None
             if self.perception.enabled:
                 ground = self.perception.height_fn(float(stance_foot[2]))
-            sol = self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals,
-                                  ground, None, self._liftoff_ground)
+            sol = self.mpc.update(t, obs.x, mode, phase, stance_foot, self._mpc_reference(t, obs.x),
+                                  residuals, ground, None, self._liftoff_ground)
             if self.perception.enabled and sol.ok:
                 self._perceive_foothold(t, obs, mode, phase, stance_foot, residuals, ground, sol, yaw)
             self.mpc.solved_now = True
@@ -855,7 +871,7 @@ class ControllerStack:
                 perception.moved += int(region.moved)
 
                 def plan_in(r):
-                    return self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t),
+                    return self.mpc.update(t, obs.x, mode, phase, stance_foot, self._mpc_reference(t, obs.x),
                                            residuals, ground, np.array([[np.nan, np.nan, r.centre[2]]]),
                                            self._liftoff_ground,
                                            foothold_regions=np.stack([r.lo, r.hi])[None])
@@ -872,8 +888,8 @@ class ControllerStack:
                         plan_in(regions[best])  # leave the chosen plan as the MPC's current one
                     return
                 # every box re-plan is infeasible: pin the nearest seed, as without regions
-                self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals, ground,
-                                region.centre[None, :], self._liftoff_ground)
+                self.mpc.update(t, obs.x, mode, phase, stance_foot, self._mpc_reference(t, obs.x), residuals,
+                                ground, region.centre[None, :], self._liftoff_ground)
                 return
         if cfg.foothold_footprint > 0:
             perception.queries += 1
@@ -899,8 +915,8 @@ class ControllerStack:
                     cfg.foothold_height_at_target and abs(fh[2] - target[2]) > 0.005):
                 return  # the MPC's own foothold is safe
             tried.append(fh)
-            replanned = self.mpc.update(t, obs.x, mode, phase, stance_foot, self.reference_xy(t), residuals,
-                                        ground, fh[None, :], self._liftoff_ground)
+            replanned = self.mpc.update(t, obs.x, mode, phase, stance_foot, self._mpc_reference(t, obs.x),
+                                        residuals, ground, fh[None, :], self._liftoff_ground)
             if replanned.ok or len(tried) > cfg.foothold_retries:
                 return
 
