@@ -94,3 +94,12 @@ def test_lane_choice_clears_both_foot_lines():
     assert y0 == pytest.approx(0.0) and y1 == pytest.approx(np.sign(d) * min(0.1, abs(d)))
     with pytest.raises(ValueError, match="lane_rate"):
         StackConfig(lane_rate=0.0)
+    # lateral_error_limit: the MPC's reference y within the limit of the measured CoM y, x untouched
+    carrot = ControllerStack(StackConfig(perception=True, lane_offsets=offsets, lateral_error_limit=0.05))
+    carrot.home = np.array([0.0, 0.0])
+    x = np.zeros(12)
+    x[1] = 0.4
+    ref = carrot._mpc_reference(t0 + 1.0, x)
+    assert ref[1] == pytest.approx(0.35) and ref[0] == pytest.approx(carrot.reference_xy(t0 + 1.0)[0])
+    with pytest.raises(ValueError, match="lateral_error_limit"):
+        StackConfig(lateral_error_limit=0.0)
