@@ -15,7 +15,8 @@ in every row, instead of ``WALK_RESIDUALS`` (it makes the MPC diverge within a f
 ``--impact-handling downweight|skip``: the estimator's treatment of the samples right after a touchdown.
 Writes ``walk.png`` (path, footholds, speed, height), ``walk.gif`` (chase camera) and the per-tick log.
 Metrics: ``fell``, ``duration_s``, ``steps``, ``distance_m``, ``mean_speed`` (after the take-over),
-``commanded_speed``, ``lateral_drift_m`` (CoM y from the take-over to the end), foothold errors,
+``commanded_speed``, ``lateral_drift_m`` (CoM y from the take-over to the end), ``lateral_excursion_m`` (its
+largest |change| on the way), foothold errors,
 footholds on steppable cells (perception's map when the foot landed)
 and on flat ground (terrain truth), ``touchdown_log`` (per touchdown: t, foot, landed x y z, target x y z,
 steppable, flat), timing shares, real-time factor (wall clock; ``real_time_factor_cpu`` in CPU time).
@@ -181,6 +182,8 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "distance_m": distance, "mean_speed": mean_speed, "commanded_speed": config.speed,
         "speed_error": mean_speed - config.speed,
         "lateral_drift_m": float(L["x"][-1, 1] - L["x"][np.argmax(after), 1]) if after.any() else 0.0,
+        "lateral_excursion_m": float(np.abs(L["x"][after, 1] - L["x"][np.argmax(after), 1]).max())
+        if after.any() else 0.0,
         "touchdown_kinds": {k: sum(1 for e in result.fsm_events if e[1] == k)
                             for k in ("touchdown", "early", "late", "forced", "scheduled")},
         "foothold_error_median_m": float(np.median(fh_err)) if fh_err else None,
