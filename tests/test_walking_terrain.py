@@ -109,8 +109,9 @@ def test_walk_terrain_with_perception(tmp_path, terrain, terrain_seed, min_stepp
     """Issue 11 on terrain, the `walk` experiment with perception and the terrain options (20 s at 0.5 m/s):
     no fall, at least 20 steps, the speed within 0.1 m/s of the command, and the footholds on cells the map
     called steppable when the foot landed and level under the whole foot by the terrain's ground truth.
-    Potholes are not solved for every layout: of terrain seeds 0-4 the walk fell on seed 0 (11.5 s) when
-    measured; seed 4 is one it walked (57 steps, every foothold steppable)."""
+    Potholes (seed 4: 57 steps, every foothold steppable when measured): all of terrain seeds 0-9 walked
+    20 s when measured, but small changes (lateral_error_limit 0.15 instead of 0.1) made 3 of 4 seeds fall;
+    the margin is thin."""
     from srbd.experiments import walk
 
     cfg = walk.Config(terrain=terrain, terrain_seed=terrain_seed, duration=20.0, gif=False,
