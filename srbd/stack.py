@@ -84,8 +84,10 @@ class StackConfig:
     centre on a steppable cell 4 cm past a step edge otherwise lands with its heel on the edge; 0 = only
     the centre's cell), ``foothold_search_radius`` (m: how far from the MPC's foothold that search
     looks before falling back to the nearest steppable centre cell, e.g. a pothole's floor too small for
-    the foot), ``foothold_min_width`` (m, perception: a moved foothold keeps at least this lateral
-    distance, across the heading, on its own side of the stance foot; 0 = any side: the nearest safe cell
+    the foot), ``foothold_fallback_radius`` (m: > ``foothold_search_radius`` searches again this far for a
+    whole-foot foothold before that fallback; 0 = off), ``foothold_min_width`` (m, perception: a moved
+    foothold keeps at least this lateral distance, across the heading,
+    on its own side of the stance foot; 0 = any side: the nearest safe cell
     next to a hole was often beside or across the stance foot, where the pinned re-plan is infeasible),
     ``foothold_retries`` (perception: when the re-plan pinned to a moved foothold is infeasible, try up to
     this many further candidates, each > 5 cm from the ones tried; 0 = keep the unpinned plan),
@@ -143,6 +145,7 @@ class StackConfig:
     foothold_height_at_target: bool = False
     foothold_footprint: float = 0.0
     foothold_search_radius: float = 0.2
+    foothold_fallback_radius: float = 0.0
     foothold_min_width: float = 0.0
     foothold_retries: int = 0
     foothold_region: float = 0.0
@@ -204,6 +207,8 @@ class StackConfig:
             raise ValueError(f"control_decimation must be a positive integer, got {self.control_decimation}")
         if not (np.isfinite(self.foothold_search_radius) and self.foothold_search_radius > 0):
             raise ValueError(f"foothold_search_radius must be > 0 m, got {self.foothold_search_radius}")
+        if not (np.isfinite(self.foothold_fallback_radius) and self.foothold_fallback_radius >= 0):
+            raise ValueError(f"foothold_fallback_radius must be >= 0 m, got {self.foothold_fallback_radius}")
         if not (np.isfinite(self.foothold_min_width) and self.foothold_min_width >= 0):
             raise ValueError(f"foothold_min_width must be >= 0 m, got {self.foothold_min_width}")
         object.__setattr__(self, "lane_offsets", tuple(float(d) for d in np.atleast_1d(self.lane_offsets)))
@@ -900,6 +905,9 @@ class ControllerStack:
             perception.queries += 1
             cands = perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
                                                     radius=cfg.foothold_search_radius)
+            if len(cands) == 0 and cfg.foothold_fallback_radius > cfg.foothold_search_radius:
+                cands = perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
+                                                        radius=cfg.foothold_fallback_radius)
             if cfg.foothold_min_width > 0 and len(cands):
                 across = np.array([-np.sin(yaw), np.cos(yaw)])  # to the robot's left
                 lateral = (cands[:, :2] - np.asarray(stance_foot, float)[:2]) @ across
