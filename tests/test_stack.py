@@ -56,6 +56,13 @@ def test_stack_config_validation():
         StackConfig(window=0)
     with pytest.raises(ValueError, match="no field"):
         stack_config("not_a_field=1")
+    for name, bad in (("foothold_search_radius", 0.0), ("foothold_fallback_radius", -0.1),
+                      ("foothold_min_width", -0.01), ("foothold_retries", 1.5), ("foothold_region", -1.0),
+                      ("lane_lookahead", 0.0), ("lateral_error_limit", float("nan"))):
+        with pytest.raises(ValueError, match=name):
+            StackConfig(**{name: bad})
+    lanes = stack_config("lane_offsets=0;0.15;-0.15,lateral_error_limit=0.1")
+    assert lanes.lane_offsets == (0.0, 0.15, -0.15) and lanes.lateral_error_limit == 0.1
     cfg = stack_config("stance_force=track,com_tracking=true,mpc__knots_per_mode=4,ridge=0.5")
     assert cfg.stance_force == "track" and cfg.com_tracking and cfg.ridge == 0.5
     assert cfg.mpc.knots_per_mode == 4
