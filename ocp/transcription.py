@@ -226,10 +226,10 @@ class CollocationQp:
         )
         # the cost at w = 0 (the constant the QP drops): objective + constant is the full cost, comparable
         # between problems with different references or foothold boxes
-        cost_inputs = [k for k in names if ca.depends_on(ca.substitute(cost, w, ca.SX.zeros(self.n)), sym[k])]
-        self.constant_function = ca.Function(
-            "mpc_J0", [sym[k] for k in cost_inputs], [ca.substitute(cost, w, ca.SX.zeros(self.n))],
-            cost_inputs, ["J0"])
+        cost0 = ca.substitute(cost, w, ca.SX.zeros(self.n))
+        cost_inputs = [k for k in names if ca.depends_on(cost0, sym[k])]
+        self.constant_function = ca.Function("mpc_J0", [sym[k] for k in cost_inputs], [cost0], cost_inputs,
+                                             ["J0"])
         self._cost_inputs = tuple(cost_inputs)
         if ca.depends_on(hess, ca.vertcat(*[ca.vec(v) for v in inputs])):
             raise RuntimeError("internal: the Hessian must not depend on the parameters")

@@ -336,6 +336,7 @@ class PerceptionModule:
         self.failures = 0
         self.moved = 0
         self.queries = 0
+        self._mask_map = self._mask = self._mask_key = None  # safe-centre mask of one map snapshot
         if self.planner is not None:
             self.planner.reset()
 
@@ -439,7 +440,7 @@ class PerceptionModule:
 
         pmap = self.planner.map
         key = (round(float(yaw), 2), half_length)
-        if getattr(self, "_mask_map", None) is not pmap or self._mask_key != key:  # per map snapshot, heading
+        if self._mask_map is not pmap or self._mask_key != key:  # one mask per map snapshot and heading
             self._mask = safe_centre_mask(pmap, half_length, 0.03, yaw)
             self._mask_map, self._mask_key = pmap, key
         mask = self._mask
@@ -552,7 +553,6 @@ class MpcModule:
 
     def reset(self) -> None:
         self.mpc.reset()
-        self.lane_velocity = 0.0  # m/s: the reference path's sideways speed while it changes lane
         self.solution = None
         self.t_solve = -np.inf
         self.solves = 0
@@ -563,8 +563,9 @@ class MpcModule:
         return self.solution is None or switched or tick % self.config.mpc_period_ticks == 0
 
     def update(self, t: float, x, stance: str, phase: float, stance_foot, reference_xy, residuals,
-               ground_height, footholds, previous_ground=None, foothold_regions=None):
-        velocity = (self.config.speed, self.config.lateral_speed + self.lane_velocity)
+               ground_height, footholds, previous_ground=None, foothold_regions=None, velocity=None):
+        if velocity is None:
+            velocity = (self.config.speed, self.config.lateral_speed)
         sol = self.mpc.solve(x, phase=phase, stance=stance, stance_foot=stance_foot, velocity=velocity,
                              residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
                              footholds=footholds, previous_ground=previous_ground,
@@ -634,6 +635,7 @@ class ControllerStack:
         self._liftoff_ground = None
         self.lane_target = 0.0
         self.lane_offset = 0.0
+        self.lane_velocity = 0.0  # m/s: the reference path's sideways speed while it changes lane
         self._lane_time = None
         self.lane_changes = 0
         if sim is not None:
@@ -669,7 +671,7 @@ class ControllerStack:
             step = self.config.lane_rate * (t - self._lane_time)
             self.lane_offset += float(np.clip(self.lane_target - self.lane_offset, -step, step))
             gap = self.lane_target - self.lane_offset
-            self.mpc.lane_velocity = float(np.sign(gap)) * self.config.lane_rate if abs(gap) > 1e-9 else 0.0
+            self.lane_velocity = float(np.sign(gap)) * self.config.lane_rate if abs(gap) > 1e-9 else 0.0
         if self._lane_time is None or t > self._lane_time:
             self._lane_time = t
         return self.lane_offset
@@ -826,10 +828,18 @@ class ControllerStack:
             ground = None
             if self.perception.enabled:
                 ground = self.perception.height_fn(float(stance_foot[2]))
-            sol = self.mpc.update(t, obs.x, mode, phase, stance_foot, self._mpc_reference(t, obs.x),
-                                  residuals, ground, None, self._liftoff_ground)
+            reference = self._mpc_reference(t, obs.x)
+            velocity = (cfg.speed, cfg.lateral_speed + self.lane_velocity)
+
+            def replan(footholds=None, regions=None):
+                """One MPC solve of this step, with the given foothold pins or boxes."""
+                return self.mpc.update(t, obs.x, mode, phase, stance_foot, reference, residuals, ground,
+                                       footholds, self._liftoff_ground, foothold_regions=regions,
+                                       velocity=velocity)
+
+            sol = replan()
             if self.perception.enabled and sol.ok:
-                self._perceive_foothold(t, obs, mode, phase, stance_foot, residuals, ground, sol, yaw)
+                self._perceive_foothold(replan, mode, stance_foot, sol, yaw)
             self.mpc.solved_now = True
             timers.add("mpc", time.perf_counter() - tm)
         sol = self.mpc.solution
@@ -855,16 +865,21 @@ class ControllerStack:
                          com_xy=xdes[:2] if cfg.com_tracking else None,
                          com_velocity=xdes[6:9] if cfg.com_tracking else None)
 
-    def _perceive_foothold(self, t, obs, mode, phase, stance_foot, residuals, ground, sol, yaw) -> None:
+    def _perceive_foothold(self, replan, mode, stance_foot, sol, yaw) -> None:
         """The MPC's own next foothold checked against the map: on a not-steppable cell (or, with
         ``foothold_footprint``, a foot not wholly on level steppable cells) re-plan with it moved to the
         nearest safe one, pinned; on a steppable cell the map only gave its height (at the nominal foothold,
         or with ``foothold_height_at_target`` at the optimized one). With ``foothold_retries`` an infeasible
         pinned re-plan tries the next candidates (``foothold_min_width`` keeps them on the swing foot's side
-        of the stance foot)."""
+        of the stance foot). ``replan(footholds, regions)`` is one MPC solve of this step."""
         cfg = self.config
         perception = self.perception
         target = np.asarray(sol.swing_target, float)
+
+        def own_foothold_safe(safe) -> bool:  # safe (3,): the map's foothold for the MPC's target
+            return np.linalg.norm(safe[:2] - target[:2]) <= 1e-6 and not (
+                cfg.foothold_height_at_target and abs(safe[2] - target[2]) > 0.005)
+
         if cfg.foothold_region > 0 and cfg.foothold_footprint > 0 and perception.planner.map is not None:
             perception.queries += 1
             side = None
@@ -875,16 +890,12 @@ class ControllerStack:
                                               side, directions=cfg.foothold_region_choice)
             if regions:
                 region = regions[0]
-                if not region.moved and not (
-                        cfg.foothold_height_at_target and abs(region.centre[2] - target[2]) > 0.005):
+                if not region.moved and own_foothold_safe(region.centre):
                     return  # the MPC's own foothold is safe
                 perception.moved += int(region.moved)
 
                 def plan_in(r):
-                    return self.mpc.update(t, obs.x, mode, phase, stance_foot, self._mpc_reference(t, obs.x),
-                                           residuals, ground, np.array([[np.nan, np.nan, r.centre[2]]]),
-                                           self._liftoff_ground,
-                                           foothold_regions=np.stack([r.lo, r.hi])[None])
+                    return replan(np.array([[np.nan, np.nan, r.centre[2]]]), np.stack([r.lo, r.hi])[None])
 
                 # each candidate box is one QP; the MPC's own cost picks the box (a region choice by
                 # enumeration, as mixed-integer footstep planners do with few regions)
@@ -898,8 +909,7 @@ class ControllerStack:
                         plan_in(regions[best])  # leave the chosen plan as the MPC's current one
                     return
                 # every box re-plan is infeasible: pin the nearest seed, as without regions
-                self.mpc.update(t, obs.x, mode, phase, stance_foot, self._mpc_reference(t, obs.x), residuals,
-                                ground, region.centre[None, :], self._liftoff_ground)
+                replan(region.centre[None, :])
                 return
         if cfg.foothold_footprint > 0:
             perception.queries += 1
@@ -925,12 +935,10 @@ class ControllerStack:
         for fh in cands:
             if tried and min(np.linalg.norm(fh[:2] - c[:2]) for c in tried) <= 0.05:
                 continue
-            if np.linalg.norm(fh[:2] - target[:2]) <= 1e-6 and not (
-                    cfg.foothold_height_at_target and abs(fh[2] - target[2]) > 0.005):
+            if own_foothold_safe(fh):
                 return  # the MPC's own foothold is safe
             tried.append(fh)
-            replanned = self.mpc.update(t, obs.x, mode, phase, stance_foot, self._mpc_reference(t, obs.x),
-                                        residuals, ground, fh[None, :], self._liftoff_ground)
+            replanned = replan(fh[None, :])
             if replanned.ok or len(tried) > cfg.foothold_retries:
                 return
 
