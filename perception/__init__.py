@@ -21,6 +21,7 @@ from perception.heightmap import (
     SteppabilityConfig,
     build_height_map,
     steppable_mask,
+    terrain_hazard,
 )
 from perception.planner import Foothold, FootholdPlanner, FootholdPlannerConfig, NoFootholdError, PlannerMap
 from perception.transforms import Extrinsics, as_transform, transform_points
@@ -41,5 +42,6 @@ __all__ = [
     "build_height_map",
     "opengl_view_matrix",
     "steppable_mask",
+    "terrain_hazard",
     "transform_points",
 ]

@@ -206,14 +206,26 @@ def foot_kernel(foot_radius: float, cell_size: float) -> np.ndarray | None:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
 
 
+def _terrain_ok(heights, grad, reach, config) -> np.ndarray:
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(grad) & (grad <= config.max_slope) & (heights >= reach[0]) & (heights <= reach[1])
+
+
+def terrain_hazard(height_map: HeightMap, gradient: np.ndarray, reach: tuple[float, float],
+                   config: SteppabilityConfig) -> np.ndarray:
+    """(ny, nx) bool: known cells that are not steppable for a reason in the terrain itself (gradient above
+    ``max_slope``, unknown neighbours, height outside ``reach``), before the foot-disc erosion. Unlike
+    ``~steppable`` it does not mark the ring within ``foot_radius`` of the map's edge or of a hazard: the
+    obstacles, for planning a path around them."""
+    return height_map.known & ~_terrain_ok(height_map.heights, gradient, reach, config)
+
+
 def steppable_mask(height_map: HeightMap, reach: tuple[float, float], config: SteppabilityConfig
                    ) -> tuple[np.ndarray, np.ndarray]:
     """``(steppable, gradient)``: (ny, nx) bool and m/m. Not steppable: unknown, gradient above
     ``max_slope``, height outside ``reach``; then eroded by the foot disc (off-map = not steppable)."""
-    h = height_map.heights
-    grad = terrain_gradient(h, height_map.cell_size)
-    with np.errstate(invalid="ignore"):
-        ok = np.isfinite(grad) & (grad <= config.max_slope) & (h >= reach[0]) & (h <= reach[1])
+    grad = terrain_gradient(height_map.heights, height_map.cell_size)
+    ok = _terrain_ok(height_map.heights, grad, reach, config)
     kernel = foot_kernel(config.foot_radius, height_map.cell_size)
     if kernel is not None:
         ok = cv2.erode(ok.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)

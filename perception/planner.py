@@ -32,6 +32,7 @@ from perception.heightmap import (
     grid_origin,
     reduce_cells,
     steppable_mask,
+    terrain_hazard,
 )
 from perception.transforms import Extrinsics, as_transform, transform_points
 
@@ -279,6 +280,14 @@ class FootholdPlanner:
         else:
             out = self._map.height_map.height_at(pts, default)
         return float(out[0]) if single else out
+
+    def hazard(self) -> np.ndarray | None:
+        """(ny, nx) bool of the current map: its obstacles (``perception.heightmap.terrain_hazard``), or
+        None before the first update."""
+        m = self._map
+        if m is None:
+            return None
+        return terrain_hazard(m.height_map, m.gradient, m.reach, self.config.steppability)
 
     def is_steppable(self, xy) -> np.ndarray:
         """(N,) bool: the cells of (N, 2) world points are steppable (False off the map / before update)."""

@@ -524,3 +524,31 @@ def test_map_follows_body_heading():
     xs, ys = hm.centers()
     known = np.isfinite(hm.heights)
     assert ys[known].min() > 2.0  # the camera looks along +y: nothing measured behind the body
+
+
+def test_terrain_hazard_is_the_obstacle_not_the_map_edge():
+    """``terrain_hazard``: the rim of a hole (a 5 cm drop, 25 cm square, within reach) is a hazard and its
+    flat floor and the flat ground are not; the foot-disc erosion marks the map's edge not steppable, the
+    hazard does not (analytic: Sobel's 3x3 stencil sees the step only within one cell of the edge)."""
+    from perception.heightmap import terrain_hazard
+
+    planner = FootholdPlanner()
+    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=3.0)
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y) < 0.125)
+    pmap = planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+    hazard = planner.hazard()
+    assert np.array_equal(hazard, terrain_hazard(pmap.height_map, pmap.gradient, pmap.reach,
+                                                 planner.config.steppability))
+    h = np.pad(np.where(hole, -0.05, 0.0), 1, mode="edge")
+    ny, nx = hm.heights.shape
+    shifted = [h[1 + dy:1 + dy + ny, 1 + dx:1 + dx + nx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    side = [shifted[k] for k in (1, 3, 5, 7)]  # the 4 neighbours
+    centre = shifted[4]
+    assert hazard[np.any([s != centre for s in side], axis=0)].all()  # a neighbour across the edge
+    assert not hazard[np.all([s == centre for s in shifted], axis=0)].any()  # floor and ground a cell away
+    edge = np.zeros((ny, nx), bool)
+    edge[:2, :] = edge[-2:, :] = edge[:, :2] = edge[:, -2:] = True
+    assert not pmap.steppable[edge].any() and not hazard[edge].any()
+    assert FootholdPlanner().hazard() is None
