@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -85,9 +86,13 @@ class StackConfig:
     the centre's cell), ``foothold_search_radius`` (m: how far from the MPC's foothold that search
     looks before falling back to the nearest steppable centre cell, e.g. a pothole's floor too small for
     the foot), ``foothold_fallback_radius`` (m: > ``foothold_search_radius`` searches again this far for a
-    whole-foot foothold before that fallback; 0 = off), ``foothold_min_width`` (m, perception: a moved
-    foothold keeps at least this lateral distance, across the heading,
-    on its own side of the stance foot; 0 = any side: the nearest safe cell
+    whole-foot foothold before that fallback; 0 = off), ``foothold_fallback`` (``"cell"``: that nearest
+    steppable centre cell; ``"support"``: the foothold within the search radius with the most of the foot on
+    level steppable cells, ``PerceptionModule.footprint_best_support``; ``"stride"``: first a whole-foot
+    foothold a longer or shorter step away, within ``foothold_stride_reach`` m along the heading and 4 cm
+    across, then the nearest cell), ``foothold_min_width`` (m,
+    perception: a moved foothold keeps at least this lateral distance, across the heading, on its own side
+    of the stance foot; 0 = any side: the nearest safe cell
     next to a hole was often beside or across the stance foot, where the pinned re-plan is infeasible),
     ``foothold_retries`` (perception: when the re-plan pinned to a moved foothold is infeasible, try up to
     this many further candidates, each > 5 cm from the ones tried; 0 = keep the unpinned plan),
@@ -146,6 +151,8 @@ class StackConfig:
     foothold_footprint: float = 0.0
     foothold_search_radius: float = 0.2
     foothold_fallback_radius: float = 0.0
+    foothold_fallback: str = "cell"
+    foothold_stride_reach: float = 0.35
     foothold_min_width: float = 0.0
     foothold_retries: int = 0
     foothold_region: float = 0.0
@@ -209,6 +216,11 @@ class StackConfig:
             raise ValueError(f"foothold_search_radius must be > 0 m, got {self.foothold_search_radius}")
         if not (np.isfinite(self.foothold_fallback_radius) and self.foothold_fallback_radius >= 0):
             raise ValueError(f"foothold_fallback_radius must be >= 0 m, got {self.foothold_fallback_radius}")
+        if self.foothold_fallback not in ("cell", "support", "stride"):
+            raise ValueError("foothold_fallback must be 'cell', 'support' or 'stride', got "
+                             f"{self.foothold_fallback!r}")
+        if not (np.isfinite(self.foothold_stride_reach) and self.foothold_stride_reach > 0):
+            raise ValueError(f"foothold_stride_reach must be > 0 m, got {self.foothold_stride_reach}")
         if not (np.isfinite(self.foothold_min_width) and self.foothold_min_width >= 0):
             raise ValueError(f"foothold_min_width must be >= 0 m, got {self.foothold_min_width}")
         object.__setattr__(self, "lane_offsets", tuple(float(d) for d in np.atleast_1d(self.lane_offsets)))
@@ -385,13 +397,11 @@ class PerceptionModule:
         spheres.extend((c, 0.06) for c in sim.contact_points_world(q))  # toe and heel
         return spheres
 
-    def footprint_candidates(self, xy, yaw: float, half_length: float, radius: float = 0.2,
-                             spacing: float = 0.02) -> np.ndarray:
-        """Footholds (C, 3), nearest to ``xy`` first (within ``radius`` m, on a ``spacing`` m grid), whose
-        whole foot (``half_length`` m along the heading ``yaw``, ±3 cm across) lies on steppable cells within
-        1 cm of one height; (0, 3) when there is none (or no map)."""
-        if self.planner is None:
-            return np.zeros((0, 3))
+    def _foot_samples(self, xy, yaw: float, half_length: float, radius: float, spacing: float,
+                      across_limit: float | None = None):
+        """Offsets (C, 2) within ``radius`` of ``xy`` (and within ``across_limit`` across the heading)
+        nearest first, and for each the foot's 21 sample points (7 along ±``half_length``, 3 across ±3 cm):
+        steppable (C, 21) and height (C, 21, NaN off the map)."""
         n = int(round(radius / spacing))
         g = np.arange(-n, n + 1) * spacing
         off = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
@@ -399,17 +409,48 @@ class PerceptionModule:
         off = off[np.hypot(off[:, 0], off[:, 1]) <= radius + 1e-9]
         along = np.array([np.cos(yaw), np.sin(yaw)])
         across = np.array([-along[1], along[0]])
+        if across_limit is not None:
+            off = off[np.abs(off @ across) <= across_limit + 1e-9]
         ls = np.linspace(-half_length, half_length, 7)
         ws = np.array([-0.03, 0.0, 0.03])
         foot = (ls[:, None, None] * along + ws[None, :, None] * across).reshape(-1, 2)  # (21, 2)
-        pts = np.asarray(xy, float)[:2] + off[:, None, :] + foot[None, :, :]  # (C, 21, 2)
-        flat = pts.reshape(-1, 2)
-        ok = self.planner.is_steppable(flat).reshape(len(off), -1).all(axis=1)
+        flat = (np.asarray(xy, float)[:2] + off[:, None, :] + foot[None, :, :]).reshape(-1, 2)
+        ok = self.planner.is_steppable(flat).reshape(len(off), -1)
         h = np.asarray(self.planner.height(flat, default=np.nan)).reshape(len(off), -1)
+        return off, ok, h
+
+    def footprint_candidates(self, xy, yaw: float, half_length: float, radius: float = 0.2,
+                             spacing: float = 0.02, across_limit: float | None = None) -> np.ndarray:
+        """Footholds (C, 3), nearest to ``xy`` first (within ``radius`` m, on a ``spacing`` m grid, and
+        within ``across_limit`` m across the heading), whose whole foot (``half_length`` m along the heading
+        ``yaw``, ±3 cm across) lies on steppable cells within 1 cm of one height; (0, 3) when there is none
+        (or no map)."""
+        if self.planner is None:
+            return np.zeros((0, 3))
+        off, ok, h = self._foot_samples(xy, yaw, half_length, radius, spacing, across_limit)
+        ok = ok.all(axis=1)
         with np.errstate(invalid="ignore"):
             ok &= np.isfinite(h).all(axis=1) & (np.ptp(h, axis=1) < 0.01)
         centres = np.asarray(xy, float)[:2] + off[ok]
         return np.column_stack([centres, np.median(h[ok], axis=1)]) if ok.any() else np.zeros((0, 3))
+
+    def footprint_best_support(self, xy, yaw: float, half_length: float, radius: float = 0.2,
+                               spacing: float = 0.02) -> np.ndarray | None:
+        """When no whole foot fits: the foothold (3,) within ``radius`` m with the most of the foot's 21
+        sample points on steppable cells level (1 cm) with their median, nearest among equals; its height is
+        that median. None without a steppable point in reach (or no map)."""
+        if self.planner is None:
+            return None
+        off, ok, h = self._foot_samples(xy, yaw, half_length, radius, spacing)
+        hs = np.where(ok, h, np.nan)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: no support at all
+            level = np.nanmedian(hs, axis=1)
+            support = (ok & (np.abs(h - level[:, None]) < 0.01)).sum(axis=1)
+        best = int(np.argmax(support))  # first of the maxima: the nearest (offsets are sorted by distance)
+        if support[best] == 0:
+            return None
+        return np.array([*(np.asarray(xy, float)[:2] + off[best]), level[best]])
 
     def footprint_query(self, xy, yaw: float, half_length: float, radius: float = 0.2,
                         spacing: float = 0.02) -> np.ndarray | None:
@@ -685,7 +726,10 @@ class ControllerStack:
             return self.lane_target
         hm = pmap.height_map
         X, Y = hm.centers()
-        blocked = hm.known & ~pmap.steppable
+        # the terrain's own obstacles, not ~steppable: the foot-disc erosion also marks the map's edge, a
+        # ring 6 cm wide at |y - y_com| = 0.55 m, and that made every lane beyond ±0.3 m look blocked just
+        # behind the CoM, so the choice flipped back to the blocked lane 0 (potholes seed 0)
+        blocked = self.perception.planner.hazard()
         ahead = (X >= com_xy[0] - 0.1) & (X <= com_xy[0] + cfg.lane_lookahead)
         half = 0.5 * abs(float(self.params.feet[0, 1] - self.params.feet[1, 1]))
         base_y = self.home[1] + cfg.lateral_speed * max(t - cfg.start_time, 0.0)
@@ -693,7 +737,11 @@ class ControllerStack:
         # how far ahead each lane stays clear (capped at the look-ahead); the clearest wins, ties (within
         # 5 cm) go to the lane nearest to 0 and to the current one
         clear = []
+        y_lo, y_hi = float(Y.min()), float(Y.max())
         for d in candidates:
+            if base_y + d - half - cfg.lane_clearance < y_lo or base_y + d + half + cfg.lane_clearance > y_hi:
+                clear.append(0.0)  # a foot line off the map: not seen, so not clear
+                continue
             band = ahead & blocked & ((np.abs(Y - (base_y + d + half)) <= cfg.lane_clearance)
                                       | (np.abs(Y - (base_y + d - half)) <= cfg.lane_clearance))
             clear.append(min(float((X[band] - com_xy[0]).min()), cfg.lane_lookahead) if band.any()
@@ -926,7 +974,19 @@ class ControllerStack:
             if len(cands):
                 perception.moved += int(np.linalg.norm(cands[0, :2] - target[:2]) > 1e-9)
             else:
-                fh = perception.query(target[:2])
+                if cfg.foothold_fallback == "stride":
+                    stride = perception.footprint_candidates(
+                        target[:2], yaw, cfg.foothold_footprint, radius=cfg.foothold_stride_reach,
+                        across_limit=0.04)
+                    fh = stride[0] if len(stride) else perception.query(target[:2])
+                    perception.moved += int(fh is not None and np.linalg.norm(fh[:2] - target[:2]) > 1e-9)
+                elif cfg.foothold_fallback == "support":
+                    fh = perception.footprint_best_support(
+                        target[:2], yaw, cfg.foothold_footprint,
+                        radius=max(cfg.foothold_search_radius, cfg.foothold_fallback_radius))
+                    perception.moved += int(fh is not None and np.linalg.norm(fh[:2] - target[:2]) > 1e-9)
+                else:
+                    fh = perception.query(target[:2])
                 cands = np.zeros((0, 3)) if fh is None else fh[None, :]
         else:
             fh = perception.query(target[:2])

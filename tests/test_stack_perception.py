@@ -79,7 +79,7 @@ def test_lane_choice_clears_both_foot_lines():
     t0 = stack.config.start_time
     d = stack.choose_lane(t0, np.array([0.0, 0.0]))
     half = 0.5 * abs(stack.params.feet[0, 1] - stack.params.feet[1, 1])
-    blocked = hm.known & ~pmap.steppable
+    blocked = planner.hazard()  # the hole's rim (tested in test_perception); not the map's eroded edge
     ahead = (X >= -0.1) & (X <= stack.config.lane_lookahead)
 
     def free(off):
@@ -88,6 +88,15 @@ def test_lane_choice_clears_both_foot_lines():
 
     assert not free(0.0) and free(d)
     assert all(not free(o) for o in offsets if abs(o) < abs(d))
+    # a lane whose foot line runs off the map is not seen, so not clear: with only 0 (blocked ahead) and
+    # 0.45 m (no hazard in its bands, but the outer one reaching 0.45 + half + 0.06 m, past the map's edge)
+    # the blocked lane stays
+    far = ControllerStack(StackConfig(perception=True, lane_offsets=(0.0, 0.45)))
+    far.home = np.array([0.0, 0.0])
+    far.perception.planner._map = pmap
+    bands = (np.abs(Y - (0.45 + half)) <= 0.06) | (np.abs(Y - (0.45 - half)) <= 0.06)
+    assert not blocked[ahead & bands].any() and Y.max() < 0.45 + half + 0.06
+    assert far.choose_lane(t0, np.array([0.0, 0.0])) == 0.0
     # the reference path moves towards the lane at lane_rate
     y0 = stack.reference_xy(t0)[1]
     y1 = stack.reference_xy(t0 + 0.5)[1]
@@ -103,3 +112,28 @@ def test_lane_choice_clears_both_foot_lines():
     assert ref[1] == pytest.approx(0.35) and ref[0] == pytest.approx(carrot.reference_xy(t0 + 1.0)[0])
     with pytest.raises(ValueError, match="lateral_error_limit"):
         StackConfig(lateral_error_limit=0.0)
+
+
+def test_best_support_fallback_on_a_strip_narrower_than_the_foot():
+    """``footprint_best_support``: on a 30 cm steppable strip across the heading (deep, out-of-reach holes
+    either side) no whole 24 cm foot fits. The strip's steppable cells (gradient and foot-disc erosion)
+    span x in [0.44, 0.58); the foot's 7 sample points 4 cm apart fit at most 4 along in 14 cm, so the best
+    support is 4 x 3 points, and the nearest centre to the query x = 0.63 (on its 2 cm grid) with the heel
+    point >= 0.44 and the fourth point < 0.58 is x = 0.57, at the query's y and the strip's height."""
+    perception = PerceptionModule(StackConfig(perception=True))
+    planner = perception.planner
+    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=3.0)
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    pmap = planner._publish(np.where(np.abs(X - 0.51) < 0.15, 0.0, -0.5), hm.counts, hm.origin, pmap.reach)
+    xs = np.unique(X[pmap.steppable])
+    assert xs.min() - 0.01 == pytest.approx(0.44) and xs.max() + 0.01 == pytest.approx(0.58)
+    query = np.array([0.63, 0.03])
+    assert len(perception.footprint_candidates(query, 0.0, 0.12, radius=0.2)) == 0
+    fh = perception.footprint_best_support(query, 0.0, 0.12, radius=0.2)
+    assert fh is not None
+    assert fh[0] == pytest.approx(0.57, abs=1e-9) and fh[1] == pytest.approx(0.03, abs=1e-9)
+    assert fh[2] == pytest.approx(0.0, abs=1e-9)
+    assert perception.footprint_best_support((3.5, 3.5), 0.0, 0.12, radius=0.1) is None  # off the map
+    with pytest.raises(ValueError, match="foothold_fallback"):
+        StackConfig(foothold_fallback="nearest")
