@@ -57,13 +57,15 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot"
 # stagger; the lane planner (lane_offsets) moves the whole path sideways to foot lines that stay clear
 # ahead, with a stiffer pull to the path (lateral position weight 50) that asks for at most 10 cm of
 # sideways correction at once (lateral_error_limit: the CoM lags a lane change, and correcting the whole
-# lag at once threw the robot over). Lanes are judged on the terrain's own obstacles (the map's hazard
-# cells), kept 12 cm clear of both foot lines (the 6 cm of the old ``~steppable`` test plus the 6 cm foot
-# disc it included), and a lane whose foot line leaves the map is not clear (the map is ±0.6 m wide, so
-# ±0.45 m is never chosen blind).
+# lag at once threw the robot over).
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
-                "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1,lane_clearance=0.12")
+                "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1")
+# Lanes judged on the terrain's hazard cells (not on ~steppable, whose eroded map edge made the outer lanes
+# look blocked), 12 cm clear (the old 6 cm plus the 6 cm foot disc ~steppable included), switching only for a
+# lane 0.2 m clearer (a step edge crosses every lane): the principled variant. Over potholes seeds 0-19 it
+# walked 16 of 20 (WALK_TERRAIN: 18 of 20), the same within the spread; steps and stairs unchanged.
+LANE_HAZARD = "lane_obstacles=hazard,lane_clearance=0.12,lane_switch_margin=0.2"
 
 FIELDS = ("t", "x", "xdot", "mode", "contact", "sample", "r", "u", "foot", "force", "cop", "pred_nominal",
           "pred_dense", "pred_sparse", "u_cmd", "xdes", "xref", "swing_target", "mpc_solved", "mpc_ok",

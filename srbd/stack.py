@@ -103,8 +103,11 @@ class StackConfig:
     right of the MPC's foothold, one QP each, the lowest MPC cost wins),
     ``lane_offsets`` (m, perception: candidate lateral offsets of the reference path; () = off): at every
     map update the path moves to the offset whose two foot lines (± the nominal half step width,
-    ± ``lane_clearance`` m) stay free of measured not-steppable cells furthest ahead of the CoM (up to
-    ``lane_lookahead`` m; ties to the offset nearest to 0 and to the current one), at most ``lane_rate`` m/s
+    ± ``lane_clearance`` m) stay free of obstacles furthest ahead of the CoM (``lane_obstacles``:
+    ``"not_steppable"`` cells, or the terrain's ``"hazard"`` cells, without the foot-disc erosion that also
+    marks the map's edge, and then a foot line off the map is not clear; up to
+    ``lane_lookahead`` m; ties to the offset nearest to 0 and to the current one; another lane must be
+    clearer than the current one by ``lane_switch_margin`` m, except towards 0), at most ``lane_rate`` m/s
     sideways (a one-dimensional path
     planner round the holes: one-step foothold repair cannot clear a hole that blocks a foot's line),
     ``lateral_error_limit`` (m; None = off): the MPC's reference CoM y is clipped to within this of the
@@ -161,6 +164,8 @@ class StackConfig:
     lane_lookahead: float = 1.0
     lane_rate: float = 0.2
     lane_clearance: float = 0.06
+    lane_switch_margin: float = 0.05
+    lane_obstacles: str = "not_steppable"
     lateral_error_limit: float | None = None
     swing_duration: float | None = None
     use_contact: bool = True
@@ -229,6 +234,12 @@ class StackConfig:
         if self.lateral_error_limit is not None and not (
                 np.isfinite(self.lateral_error_limit) and self.lateral_error_limit > 0):
             raise ValueError(f"lateral_error_limit must be None or > 0 m, got {self.lateral_error_limit}")
+        if self.lane_obstacles not in ("not_steppable", "hazard"):
+            raise ValueError("lane_obstacles must be 'not_steppable' or 'hazard', got "
+                             f"{self.lane_obstacles!r}")
+        if not (np.isfinite(self.lane_switch_margin) and self.lane_switch_margin >= 0.05):
+            raise ValueError(f"lane_switch_margin must be >= 0.05 m (the tie tolerance), got "
+                             f"{self.lane_switch_margin}")
         for name in ("lane_lookahead", "lane_rate", "lane_clearance"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -726,10 +737,13 @@ class ControllerStack:
             return self.lane_target
         hm = pmap.height_map
         X, Y = hm.centers()
-        # the terrain's own obstacles, not ~steppable: the foot-disc erosion also marks the map's edge, a
-        # ring 6 cm wide at |y - y_com| = 0.55 m, and that made every lane beyond ±0.3 m look blocked just
-        # behind the CoM, so the choice flipped back to the blocked lane 0 (potholes seed 0)
-        blocked = self.perception.planner.hazard()
+        if cfg.lane_obstacles == "hazard":
+            # the terrain's own obstacles: ~steppable's foot-disc erosion also marks the map's edge, a ring
+            # 6 cm wide at |y - y_com| = 0.55 m, so every lane beyond ±0.3 m looks blocked just behind the
+            # CoM and the choice can flip back to a blocked lane (potholes seed 0)
+            blocked = self.perception.planner.hazard()
+        else:
+            blocked = hm.known & ~pmap.steppable
         ahead = (X >= com_xy[0] - 0.1) & (X <= com_xy[0] + cfg.lane_lookahead)
         half = 0.5 * abs(float(self.params.feet[0, 1] - self.params.feet[1, 1]))
         base_y = self.home[1] + cfg.lateral_speed * max(t - cfg.start_time, 0.0)
@@ -739,7 +753,9 @@ class ControllerStack:
         clear = []
         y_lo, y_hi = float(Y.min()), float(Y.max())
         for d in candidates:
-            if base_y + d - half - cfg.lane_clearance < y_lo or base_y + d + half + cfg.lane_clearance > y_hi:
+            reach = half + cfg.lane_clearance
+            off_map = base_y + d - reach < y_lo or base_y + d + reach > y_hi
+            if off_map and cfg.lane_obstacles == "hazard":  # (~steppable marks the map's edge itself)
                 clear.append(0.0)  # a foot line off the map: not seen, so not clear
                 continue
             band = ahead & blocked & ((np.abs(Y - (base_y + d + half)) <= cfg.lane_clearance)
@@ -747,7 +763,12 @@ class ControllerStack:
             clear.append(min(float((X[band] - com_xy[0]).min()), cfg.lane_lookahead) if band.any()
                          else cfg.lane_lookahead)
         best = max(clear)
-        d = next(d for d, c in zip(candidates, clear) if c >= best - 0.05)
+        threshold = best - 0.05
+        current = clear[candidates.index(self.lane_target)] if self.lane_target in candidates else None
+        if current is not None and current >= best - cfg.lane_switch_margin:
+            threshold = min(threshold, current)  # the current lane is nearly the clearest: keep it or go
+            # towards 0 (a step edge crosses every lane; its jagged image must not shift the path)
+        d = next(d for d, c in zip(candidates, clear) if c >= threshold)
         if d != self.lane_target:
             self.lane_changes += 1
         self.lane_target = float(d)

@@ -17,7 +17,8 @@ SPECS = Path(__file__).resolve().parents[1] / "srbd" / "experiments" / "specs"
 
 def test_sweep_spec_fields_exist():
     for spec_name, module in (("residual_accuracy_grid.yaml", residual_accuracy),
-                              ("walk_terrain_push.yaml", walk), ("walk_push.yaml", walk)):
+                              ("walk_terrain_push.yaml", walk), ("walk_push.yaml", walk),
+                              ("walk_potholes.yaml", walk)):
         spec = yaml.safe_load((SPECS / spec_name).read_text())
         names = {f.name for f in dataclasses.fields(module.Config)}
         assert set(spec.get("grid", {})) <= names, spec_name

@@ -61,14 +61,17 @@ def test_safe_region_with_side_filter():
     assert sided.distance >= plain.distance
 
 
-def test_lane_choice_clears_both_foot_lines():
+@pytest.mark.parametrize("obstacles", ["not_steppable", "hazard"])
+def test_lane_choice_clears_both_foot_lines(obstacles):
     """``lane_offsets``: with a hole on the left foot's line ahead, the path moves to the offset nearest to 0
-    whose two foot lines (± half the step width ± the clearance) are free of not-steppable cells ahead —
-    checked by brute force over the map's cells — and moves there at ``lane_rate``."""
+    whose two foot lines (± half the step width ± the clearance) are free of obstacles ahead (not-steppable
+    cells, or the terrain's hazard cells) — checked by brute force over the map's cells — and moves there
+    at ``lane_rate``."""
     from srbd.stack import ControllerStack
 
     offsets = (0.0, 0.15, -0.15, 0.3, -0.3)
-    stack = ControllerStack(StackConfig(perception=True, lane_offsets=offsets, lane_rate=0.2))
+    stack = ControllerStack(StackConfig(perception=True, lane_offsets=offsets, lane_rate=0.2,
+                                        lane_obstacles=obstacles))
     stack.home = np.array([0.0, 0.0])
     planner = stack.perception.planner
     pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
@@ -79,7 +82,8 @@ def test_lane_choice_clears_both_foot_lines():
     t0 = stack.config.start_time
     d = stack.choose_lane(t0, np.array([0.0, 0.0]))
     half = 0.5 * abs(stack.params.feet[0, 1] - stack.params.feet[1, 1])
-    blocked = planner.hazard()  # the hole's rim (tested in test_perception); not the map's eroded edge
+    # the hazard: the hole's rim (tested in test_perception), not the map's eroded edge
+    blocked = planner.hazard() if obstacles == "hazard" else hm.known & ~pmap.steppable
     ahead = (X >= -0.1) & (X <= stack.config.lane_lookahead)
 
     def free(off):
@@ -91,16 +95,18 @@ def test_lane_choice_clears_both_foot_lines():
     # a lane whose foot line runs off the map is not seen, so not clear: with only 0 (blocked ahead) and
     # 0.45 m (no hazard in its bands, but the outer one reaching 0.45 + half + 0.06 m, past the map's edge)
     # the blocked lane stays
-    far = ControllerStack(StackConfig(perception=True, lane_offsets=(0.0, 0.45)))
+    far = ControllerStack(StackConfig(perception=True, lane_offsets=(0.0, 0.45), lane_obstacles="hazard"))
     far.home = np.array([0.0, 0.0])
     far.perception.planner._map = pmap
     bands = (np.abs(Y - (0.45 + half)) <= 0.06) | (np.abs(Y - (0.45 - half)) <= 0.06)
-    assert not blocked[ahead & bands].any() and Y.max() < 0.45 + half + 0.06
+    assert not planner.hazard()[ahead & bands].any() and Y.max() < 0.45 + half + 0.06
     assert far.choose_lane(t0, np.array([0.0, 0.0])) == 0.0
     # the reference path moves towards the lane at lane_rate
     y0 = stack.reference_xy(t0)[1]
     y1 = stack.reference_xy(t0 + 0.5)[1]
     assert y0 == pytest.approx(0.0) and y1 == pytest.approx(np.sign(d) * min(0.1, abs(d)))
+    with pytest.raises(ValueError, match="lane_obstacles"):
+        StackConfig(lane_obstacles="holes")
     with pytest.raises(ValueError, match="lane_rate"):
         StackConfig(lane_rate=0.0)
     # lateral_error_limit: the MPC's reference y within the limit of the measured CoM y, x untouched
@@ -137,3 +143,47 @@ def test_best_support_fallback_on_a_strip_narrower_than_the_foot():
     assert perception.footprint_best_support((3.5, 3.5), 0.0, 0.12, radius=0.1) is None  # off the map
     with pytest.raises(ValueError, match="foothold_fallback"):
         StackConfig(foothold_fallback="nearest")
+
+
+def test_stride_candidates_stay_on_the_heading_line():
+    """``footprint_candidates(across_limit=...)`` (the ``"stride"`` fallback): for a foot in the middle of
+    a 30 cm deep hole, the nearest whole-foot spot is beside the hole (the foot's half-width 3 cm past the
+    steppable edge, ~0.26 m away), while the spots on the heading line, a longer or a shorter step, need the
+    foot's half-length 12 cm past it (~0.35 m away)."""
+    perception = PerceptionModule(StackConfig(perception=True))
+    planner = perception.planner
+    pmap = planner.assume_flat((0.6, 0.0), 0.0, radius=3.0)
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    hole = (np.abs(X - 0.61) < 0.15) & (np.abs(Y - 0.01) < 0.15)
+    planner._publish(np.where(hole, -0.5, 0.0), hm.counts, hm.origin, pmap.reach)
+    query = np.array([0.61, 0.01])
+    free = perception.footprint_candidates(query, 0.0, 0.12, radius=0.45)
+    line = perception.footprint_candidates(query, 0.0, 0.12, radius=0.45, across_limit=0.04)
+    assert len(free) and len(line)
+    d_free = free[0, :2] - query
+    d_line = line[:, :2] - query
+    assert np.all(np.abs(d_line[:, 1]) <= 0.04 + 1e-9)
+    assert abs(d_free[1]) > abs(d_free[0]) and 0.24 <= np.hypot(*d_free) <= 0.3
+    assert abs(d_line[0, 0]) >= 0.33 and np.hypot(*d_line[0]) > np.hypot(*d_free)
+
+
+@pytest.mark.parametrize("margin, expected", [(0.05, -0.15), (0.2, 0.0)])
+def test_lane_switch_margin_keeps_the_path_at_a_jagged_step(margin, expected):
+    """A 5 cm step up across the whole path whose edge is 10 cm further on the right (y <= 0.06 m, clear of
+    lane -0.15's foot lines) than on the left: with the tie tolerance alone (0.05 m) the path moves to
+    -0.15 m for those 10 cm; with ``lane_switch_margin`` 0.2 m the current lane 0 is kept."""
+    from srbd.stack import ControllerStack
+
+    stack = ControllerStack(StackConfig(perception=True, lane_offsets=(0.0, 0.15, -0.15),
+                                        lane_switch_margin=margin, lane_obstacles="hazard"))
+    stack.home = np.array([0.0, 0.0])
+    planner = stack.perception.planner
+    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    edge = np.where(Y > 0.06, 0.6, 0.7)
+    planner._publish(np.where(X > edge, 0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+    assert stack.choose_lane(stack.config.start_time, np.array([0.0, 0.0])) == expected
+    with pytest.raises(ValueError, match="lane_switch_margin"):
+        StackConfig(lane_switch_margin=0.0)
