@@ -752,8 +752,8 @@ class ControllerStack:
         # 5 cm) go to the lane nearest to 0 and to the current one
         clear = []
         y_lo, y_hi = float(Y.min()), float(Y.max())
+        reach = half + cfg.lane_clearance
         for d in candidates:
-            reach = half + cfg.lane_clearance
             off_map = base_y + d - reach < y_lo or base_y + d + reach > y_hi
             if off_map and cfg.lane_obstacles == "hazard":  # (~steppable marks the map's edge itself)
                 clear.append(0.0)  # a foot line off the map: not seen, so not clear
@@ -999,8 +999,11 @@ class ControllerStack:
                     stride = perception.footprint_candidates(
                         target[:2], yaw, cfg.foothold_footprint, radius=cfg.foothold_stride_reach,
                         across_limit=0.04)
-                    fh = stride[0] if len(stride) else perception.query(target[:2])
-                    perception.moved += int(fh is not None and np.linalg.norm(fh[:2] - target[:2]) > 1e-9)
+                    if len(stride):
+                        fh = stride[0]
+                        perception.moved += int(np.linalg.norm(fh[:2] - target[:2]) > 1e-9)
+                    else:
+                        fh = perception.query(target[:2])  # (counts its own move)
                 elif cfg.foothold_fallback == "support":
                     fh = perception.footprint_best_support(
                         target[:2], yaw, cfg.foothold_footprint,
