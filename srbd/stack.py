@@ -463,6 +463,24 @@ class PerceptionModule:
             return None
         return np.array([*(np.asarray(xy, float)[:2] + off[best]), level[best]])
 
+    def fallback_foothold(self, xy, yaw: float, half_length: float, kind: str = "cell",
+                          radius: float = 0.2, stride_reach: float = 0.35) -> np.ndarray | None:
+        """A foothold (3,) for ``xy`` when no whole foot fits nearby (``StackConfig.foothold_fallback``):
+        ``"cell"`` the nearest steppable centre cell (:meth:`query`); ``"stride"`` first a whole-foot one on
+        the heading line within ``stride_reach`` m (4 cm across), then the cell; ``"support"``
+        :meth:`footprint_best_support` within ``radius``. None without one; counts a move."""
+        if kind == "stride":
+            line = self.footprint_candidates(xy, yaw, half_length, radius=stride_reach, across_limit=0.04)
+            if not len(line):
+                return self.query(xy)
+            fh = line[0]
+        elif kind == "support":
+            fh = self.footprint_best_support(xy, yaw, half_length, radius=radius)
+        else:
+            return self.query(xy)  # (counts its own move)
+        self.moved += int(fh is not None and np.linalg.norm(fh[:2] - np.asarray(xy, float)[:2]) > 1e-9)
+        return fh
+
     def footprint_query(self, xy, yaw: float, half_length: float, radius: float = 0.2,
                         spacing: float = 0.02) -> np.ndarray | None:
         """The nearest of :meth:`footprint_candidates` (3,), or None."""
@@ -995,22 +1013,10 @@ class ControllerStack:
             if len(cands):
                 perception.moved += int(np.linalg.norm(cands[0, :2] - target[:2]) > 1e-9)
             else:
-                if cfg.foothold_fallback == "stride":
-                    stride = perception.footprint_candidates(
-                        target[:2], yaw, cfg.foothold_footprint, radius=cfg.foothold_stride_reach,
-                        across_limit=0.04)
-                    if len(stride):
-                        fh = stride[0]
-                        perception.moved += int(np.linalg.norm(fh[:2] - target[:2]) > 1e-9)
-                    else:
-                        fh = perception.query(target[:2])  # (counts its own move)
-                elif cfg.foothold_fallback == "support":
-                    fh = perception.footprint_best_support(
-                        target[:2], yaw, cfg.foothold_footprint,
-                        radius=max(cfg.foothold_search_radius, cfg.foothold_fallback_radius))
-                    perception.moved += int(fh is not None and np.linalg.norm(fh[:2] - target[:2]) > 1e-9)
-                else:
-                    fh = perception.query(target[:2])
+                fh = perception.fallback_foothold(
+                    target[:2], yaw, cfg.foothold_footprint, cfg.foothold_fallback,
+                    radius=max(cfg.foothold_search_radius, cfg.foothold_fallback_radius),
+                    stride_reach=cfg.foothold_stride_reach)
                 cands = np.zeros((0, 3)) if fh is None else fh[None, :]
         else:
             fh = perception.query(target[:2])
