@@ -101,6 +101,12 @@ class StackConfig:
     the nearest safe cell, inside which it optimizes the foothold; 0 = the pinned point),
     ``foothold_region_choice`` (with ``foothold_region``: also the nearest safe boxes ahead, behind, left and
     right of the MPC's foothold, one QP each, the lowest MPC cost wins),
+    ``footstep_plan`` (perception with ``foothold_footprint`` > 0: the next this many footholds planned
+    jointly on the map, ``perception.footsteps``, near the MPC's own footholds (extrapolated a stride per
+    step past the horizon), and the first ``footstep_pins`` of them pinned in the MPC; replaces the
+    one-foothold repair; 0 = off), ``footstep_radius`` (m: the candidate grid's radius round each nominal
+    foothold), ``footstep_nominal`` (``"mpc"``: the nominal footholds are the MPC's own over its horizon;
+    ``"stride"``: only its first, the later ones a stride on from the stance and first footholds),
     ``lane_offsets`` (m, perception: candidate lateral offsets of the reference path; () = off): at every
     map update the path moves to the offset whose two foot lines (± the nominal half step width,
     ± ``lane_clearance`` m) stay free of obstacles furthest ahead of the CoM (``lane_obstacles``:
@@ -160,6 +166,12 @@ class StackConfig:
     foothold_retries: int = 0
     foothold_region: float = 0.0
     foothold_region_choice: bool = False
+    footstep_plan: int = 0
+    footstep_pins: int = 2
+    footstep_radius: float = 0.25
+    footstep_nominal: str = "mpc"
+    footstep_along_scale: float = 1.0
+    footstep_region: float = 0.0
     lane_offsets: tuple[float, ...] = ()
     lane_lookahead: float = 1.0
     lane_rate: float = 0.2
@@ -247,6 +259,16 @@ class StackConfig:
             raise ValueError(f"foothold_region must be >= 0 m, got {self.foothold_region}")
         if int(self.foothold_retries) != self.foothold_retries or self.foothold_retries < 0:
             raise ValueError(f"foothold_retries must be a non-negative integer, got {self.foothold_retries}")
+        for name in ("footstep_plan", "footstep_pins"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+        if self.footstep_nominal not in ("mpc", "stride"):
+            raise ValueError(f"footstep_nominal must be 'mpc' or 'stride', got {self.footstep_nominal!r}")
+        if self.footstep_plan and self.footstep_pins < 1:
+            raise ValueError("footstep_plan needs footstep_pins >= 1")
+        if not (np.isfinite(self.footstep_radius) and self.footstep_radius > 0):
+            raise ValueError(f"footstep_radius must be > 0 m, got {self.footstep_radius}")
         if not (self.w_force >= 0 and np.isfinite(self.w_force)):
             raise ValueError(f"w_force must be >= 0, got {self.w_force}")
 
@@ -360,6 +382,7 @@ class PerceptionModule:
         self.moved = 0
         self.queries = 0
         self._mask_map = self._mask = self._mask_key = None  # safe-centre mask of one map snapshot
+        self._steps_map = self._steps_masks = self._steps_key = None  # footstep masks of one snapshot
         if self.planner is not None:
             self.planner.reset()
 
@@ -531,6 +554,24 @@ class PerceptionModule:
                 out.append(r)
         return out
 
+    def footstep_masks(self, yaw: float, half_length: float):
+        """``perception.footsteps.footstep_masks`` (safe, possible) of the current map for a foot
+        ``half_length`` m along the heading ``yaw``, ±3 cm across; one pair per map snapshot and heading."""
+        from perception.footsteps import footstep_masks
+
+        pmap = self.planner.map
+        key = (round(float(yaw), 2), half_length)
+        if self._steps_map is not pmap or self._steps_key != key:
+            self._steps_masks = footstep_masks(pmap, half_length, 0.03, yaw)
+            self._steps_map, self._steps_key = pmap, key
+        return self._steps_masks
+
+    @staticmethod
+    def footstep_config(radius: float, along_scale: float = 1.0):
+        from perception.footsteps import FootstepPlannerConfig
+
+        return FootstepPlannerConfig(radius=radius, along_scale=along_scale)
+
     def height_fn(self, default: float):
         if self.planner is None:
             return None
@@ -597,16 +638,23 @@ class ResidualModule:
         self.last_z = (stance, np.concatenate([x, r]), np.asarray(u, float).copy())
 
     def residuals_for_mpc(self, stances: tuple[str, ...]):
-        """``(Â, B̂, b̂)`` per mode (leading axis n_modes) of the configured structure, times the gain."""
+        """``(Â, B̂, b̂)`` per mode (leading axis n_modes) of the configured structure, times the gain.
+
+        ``residual_use="offset"``: each mode's residual evaluated at the last sample, a constant; None when
+        that sample is of another stance than the current one (just after a switch). There the sample has
+        the old stance foot and its force fading to zero, and the estimate, fitted on samples in which the
+        foot did not move, extrapolates in the foot position: offsets of 3-6 m/s² on the CoM acceleration,
+        and a first plan of every stance with footholds 0.5 m off (measured on flat ground at 0.5 m/s)."""
         g = self.config.residual_gain
-        est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
         if self.config.residual_use == "offset":
             last = getattr(self, "last_z", None)
-            if last is None:
+            if last is None or last[0] != stances[0]:
                 return None
+            est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
             _, z, u = last
             offs = np.stack([a @ z + b @ u + c for a, b, c in est])
             return (np.zeros((len(stances), 12, 15)), np.zeros((len(stances), 12, 5)), g * offs)
+        est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
         return tuple(g * np.stack([e[k] for e in est]) for k in range(3))
 
 
@@ -708,6 +756,9 @@ class ControllerStack:
         self.lane_velocity = 0.0  # m/s: the reference path's sideways speed while it changes lane
         self._lane_time = None
         self.lane_changes = 0
+        self.footstep_plan = None  # the last perception.footsteps.FootstepPlan
+        self._footstep_previous = None  # (lift-off time, first foothold xy) of the last plan
+        self.footstep_unsafe = 0  # plans whose pinned footholds were not all on seen safe cells
         if sim is not None:
             q, v = sim.state()
             self.osc.set_nominal(q)
@@ -926,7 +977,10 @@ class ControllerStack:
 
             sol = replan()
             if self.perception.enabled and sol.ok:
-                self._perceive_foothold(replan, mode, stance_foot, sol, yaw)
+                if cfg.footstep_plan and cfg.foothold_footprint > 0:
+                    self._plan_footsteps(replan, mode, stance_foot, sol, yaw)
+                else:
+                    self._perceive_foothold(replan, mode, stance_foot, sol, yaw)
             self.mpc.solved_now = True
             timers.add("mpc", time.perf_counter() - tm)
         sol = self.mpc.solution
@@ -951,6 +1005,65 @@ class ControllerStack:
                          pelvis_rpy=[0.0, 0.0, 0.0],
                          com_xy=xdes[:2] if cfg.com_tracking else None,
                          com_velocity=xdes[6:9] if cfg.com_tracking else None)
+
+    def _plan_footsteps(self, replan, mode, stance_foot, sol, yaw) -> None:
+        """``footstep_plan`` footholds planned jointly on the map (``perception.footsteps``) near the MPC's
+        own ones (past the horizon: the same foot's nominal one a stride on); the first ``footstep_pins``
+        pinned in a re-plan (then only the first, when that is infeasible) unless the MPC's own already
+        are the plan. ``replan(footholds, regions)`` is one MPC solve of this step."""
+        from perception.footsteps import plan_footsteps
+
+        cfg = self.config
+        perception = self.perception
+        if perception.planner.map is None:
+            return
+        perception.queries += 1
+        own = np.asarray(sol.footholds, float)[1:]
+        horizon = 1 if cfg.footstep_nominal == "stride" else len(own)
+        seq = [np.asarray(stance_foot, float)[:2], *own[:horizon, :2]]
+        stride = 2.0 * cfg.mpc.mode_duration * np.array([cfg.speed, cfg.lateral_speed + self.lane_velocity])
+        while len(seq) < cfg.footstep_plan + 1:
+            seq.append(seq[-2] + stride)
+        nominal = np.array(seq[1 : cfg.footstep_plan + 1])
+        liftoff = self.gait.fsm.swing_start
+        previous = None
+        if self._footstep_previous is not None and self._footstep_previous[0] == liftoff:
+            previous = self._footstep_previous[1]
+        safe, possible = perception.footstep_masks(yaw, cfg.foothold_footprint)
+        config = perception.footstep_config(cfg.footstep_radius, cfg.footstep_along_scale)
+        plan = plan_footsteps(perception.planner.map, safe, possible, seq[0], 1 if mode == "right" else -1,
+                              nominal, yaw, config, previous)
+        self.footstep_plan = plan
+        self._footstep_previous = (liftoff, plan.footholds[0].copy())
+        pins = min(cfg.footstep_pins, len(own), len(plan.footholds))
+        pinned = np.full((pins, 3), np.nan)
+        pinned[:, :2] = plan.footholds[:pins]
+        heights = np.asarray(perception.planner.height(pinned[:, :2], default=np.nan), float)
+        known = plan.status[:pins] == 0
+        pinned[known, 2] = heights[known]  # (unseen: the MPC's ground function, as for its own footholds)
+        self.footstep_unsafe += int(not np.all(known))
+        moved = np.linalg.norm(pinned[:, :2] - own[:pins, :2], axis=1) > 1e-6
+        perception.moved += int(moved[0])
+        with np.errstate(invalid="ignore"):
+            lifted = np.abs(pinned[:, 2] - own[:pins, 2]) > 0.005
+        if not (moved.any() or (cfg.foothold_height_at_target and lifted.any())):
+            return  # the MPC's own footholds are the plan
+        if cfg.footstep_region > 0:
+            # a box of safe foot centres round each planned foothold, inside which the MPC places the foot
+            from perception.regions import safe_region
+
+            boxes = np.full((pins, 2, 2), np.nan)
+            grounds = pinned.copy()
+            for i in np.flatnonzero(known):
+                r = safe_region(perception.planner.map, pinned[i, :2], safe, max_move=0.0,
+                                max_half_size=cfg.footstep_region)
+                if r is not None:
+                    boxes[i] = np.stack([r.lo, r.hi])
+                    grounds[i] = (np.nan, np.nan, r.centre[2])
+            if replan(grounds, boxes).ok:
+                return
+        if not replan(pinned).ok and pins > 1:
+            replan(pinned[:1])
 
     def _perceive_foothold(self, replan, mode, stance_foot, sol, yaw) -> None:
         """The MPC's own next foothold checked against the map: on a not-steppable cell (or, with

@@ -129,3 +129,25 @@ def test_same_config_same_run(short_run):
     for key in ("x", "u", "tau", "u_cmd", "pred_dense", "pred_sparse", "mode"):
         np.testing.assert_array_equal(result.log[key], second.log[key], err_msg=key)
     assert result.steps == second.steps
+
+
+def test_offset_residual_is_the_estimate_at_the_last_sample_of_the_same_stance(short_run):
+    _, stack = short_run
+    cfg = stack_config("residual_use=offset,residual_structure=dense", residuals=True, window=30)
+    residual = ControllerStack(cfg, cassie=stack.cassie).residual
+    rng = np.random.default_rng(3)
+    A, B, b = residual.model.linearize("left")
+    true_W = 0.1 * rng.standard_normal((12, 21))  # a known affine residual, as the estimator's regressors
+    for _ in range(60):
+        x, r, u = rng.standard_normal(12), rng.standard_normal(3), rng.standard_normal(5)
+        z = np.concatenate([x, r, u, [1.0]])
+        xdot = A @ z[:15] + B @ u + b + true_W @ z
+        residual.update(0.0, "left", x, r, u, xdot)
+    a_hat, b_hat, c_hat = residual.residuals_for_mpc(("left", "right", "left"))
+    assert not a_hat.any() and not b_hat.any()  # an offset: no state or input dependence
+    z_last = np.concatenate([x, r, u, [1.0]])
+    Ahat, Bhat, chat = residual._get(cfg.residual_structure, "left").estimate()
+    np.testing.assert_allclose(c_hat[0], Ahat @ z_last[:15] + Bhat @ u + chat, atol=1e-12)
+    np.testing.assert_allclose(c_hat[0], true_W @ z_last, atol=0.05)  # the window has learnt the residual
+    # just after a switch the last sample is the other stance's: no residual for that solve
+    assert residual.residuals_for_mpc(("right", "left", "right")) is None

@@ -187,3 +187,68 @@ def test_lane_switch_margin_keeps_the_path_at_a_jagged_step(margin, expected):
     assert stack.choose_lane(stack.config.start_time, np.array([0.0, 0.0])) == expected
     with pytest.raises(ValueError, match="lane_switch_margin"):
         StackConfig(lane_switch_margin=0.0)
+
+
+def test_footstep_plan_pins_or_boxes_the_planned_footholds():
+    """``footstep_plan``: the MPC's own footholds kept when the joint plan is them; the plan pinned (first
+    ``footstep_pins`` rows, z from the map) when a foothold lies on a hole, then only the first when that
+    re-plan is infeasible; with ``footstep_region`` boxes of safe centres round the planned footholds."""
+    from types import SimpleNamespace
+
+    from perception.footsteps import footstep_masks, plan_footsteps
+    from srbd.stack import ControllerStack
+
+    def stack_with_hole(**fields):
+        stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12, footstep_plan=3,
+                                            **fields))  # (speed 0: the third step's nominal is the first's)
+        planner = stack.perception.planner
+        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+        hm = pmap.height_map
+        X, Y = hm.centers()
+        hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y + 0.1) < 0.125)
+        planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+        return stack
+
+    calls = []
+
+    def replan_returning(*oks):
+        results = iter(oks)
+
+        def replan(footholds=None, regions=None):
+            calls.append((None if footholds is None else np.array(footholds),
+                          None if regions is None else np.array(regions)))
+            return SimpleNamespace(ok=next(results))
+        return replan
+
+    stance = np.array([0.3, 0.1, 0.0])  # left stance; the right foot swings
+    clear = SimpleNamespace(footholds=np.array([stance, [0.25, -0.3, 0.0], [0.45, 0.15, 0.0]]))
+    stack = stack_with_hole()
+    stack._plan_footsteps(replan_returning(), "left", stance, clear, 0.0)
+    assert calls == [] and stack.footstep_plan.safe  # beside the hole: the MPC's own footholds stand
+    onto = SimpleNamespace(footholds=np.array([stance, [0.55, -0.1, 0.0], [0.75, 0.1, 0.0]]))
+    stack._plan_footsteps(replan_returning(False, True), "left", stance, onto, 0.0)
+    pmap = stack.perception.planner.map
+    safe, possible = footstep_masks(pmap, 0.12, 0.03, 0.0)
+    nominal = np.array([[0.55, -0.1], [0.75, 0.1], [0.55, -0.1]])
+    want = plan_footsteps(pmap, safe, possible, stance[:2], -1, nominal, 0.0)
+    np.testing.assert_allclose(stack.footstep_plan.footholds, want.footholds)
+    assert want.status[0] == 0 and np.linalg.norm(want.footholds[0] - nominal[0]) > 0.05
+    (first, _), (second, _) = calls
+    np.testing.assert_allclose(first[:, :2], want.footholds[:2])
+    np.testing.assert_allclose(first[:, 2], 0.0, atol=1e-9)  # on the flat around the hole
+    np.testing.assert_allclose(second, first[:1])  # the pinned pair infeasible: only the first
+    calls.clear()
+    boxed = stack_with_hole(footstep_region=0.1)
+    boxed._plan_footsteps(replan_returning(True), "left", stance, onto, 0.0)
+    (rows, boxes), = calls
+    assert np.isnan(rows[:, :2]).all() and np.isfinite(rows[:, 2]).all()
+    for box, planned in zip(boxes, boxed.footstep_plan.footholds[:2]):
+        assert np.all(box[0] <= planned + 1e-9) and np.all(planned <= box[1] + 1e-9)
+        corners = np.array([[box[0, 0], box[0, 1]], [box[1, 0], box[1, 1]],
+                            [box[0, 0], box[1, 1]], [box[1, 0], box[0, 1]]])
+        iy, ix, inside = pmap.height_map.cell_index(corners)
+        assert inside.all() and safe[iy, ix].all()
+    with pytest.raises(ValueError, match="footstep_nominal"):
+        StackConfig(footstep_nominal="lane")
+    with pytest.raises(ValueError, match="footstep_pins"):
+        StackConfig(footstep_plan=3, footstep_pins=0)
