@@ -63,7 +63,9 @@ class StackConfig:
     current and the next mode's), ``residual_gain`` (scales the residual given to the MPC; 1 = as
     estimated), ``residual_use`` ("affine": the report, ``(Â, B̂, b̂)`` enter every knot's dynamics;
     "offset": only the residual evaluated at the latest sample, ``Â[x;r] + B̂u + b̂``, as a constant ``b̂``
-    over the horizon — the local fit is not extrapolated along the plan).
+    over the horizon — the local fit is not extrapolated along the plan), ``offset_at_switch`` (with
+    "offset", the first solve after a stance switch: "last_sample" the residual at the old stance's last
+    sample, an extrapolation; "none" no residual for that solve; see ``ResidualModule.residuals_for_mpc``).
     Perception: ``perception`` on/off, ``perception_rate`` (Hz), ``perception_self_filter`` (drop the
     robot's own legs from the depth points: spheres along each tarsus and foot).
     Start-up: ``standing_time`` (s of double-support standing), ``weight_shift_time`` (s moving the CoM over
@@ -119,6 +121,8 @@ class StackConfig:
     ``lateral_error_limit`` (m; None = off): the MPC's reference CoM y is clipped to within this of the
     measured CoM y (a carrot: a lane change or a drift asks for at most this much sideways correction
     at once; the lagging CoM otherwise built up a 0.5 m error that the MPC then corrected with a fall),
+    ``lateral_return_speed`` (m/s; 0 = off): the MPC's lateral velocity reference gets (path y − CoM y) per
+    second, clipped to ± this, a gentle return to the path that the carrot does not give,
     ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
     touchdown from contact forces; False = on the schedule only),
@@ -142,6 +146,7 @@ class StackConfig:
     per_stance: bool = False
     residual_gain: float = 1.0
     residual_use: str = "affine"
+    offset_at_switch: str = "last_sample"
     perception: bool = False
     perception_rate: float = 10.0
     perception_self_filter: bool = True
@@ -179,6 +184,7 @@ class StackConfig:
     lane_switch_margin: float = 0.05
     lane_obstacles: str = "not_steppable"
     lateral_error_limit: float | None = None
+    lateral_return_speed: float = 0.0
     swing_duration: float | None = None
     use_contact: bool = True
     freeze_fraction: float = 0.7
@@ -195,7 +201,8 @@ class StackConfig:
         choices = {"residual_structure": STRUCTURES, "impact_handling": IMPACT_HANDLING,
                    "stance_force": STANCE_FORCE, "linearization": LINEARIZATION,
                    "model_variant": ("report", "full"), "solver": ("clarabel", "osqp"),
-                   "first_stance": ("left", "right"), "residual_use": ("affine", "offset")}
+                   "first_stance": ("left", "right"), "residual_use": ("affine", "offset"),
+                   "offset_at_switch": ("last_sample", "none")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"StackConfig.{name}={getattr(self, name)!r}; choose one of {allowed}")
@@ -246,6 +253,8 @@ class StackConfig:
         if self.lateral_error_limit is not None and not (
                 np.isfinite(self.lateral_error_limit) and self.lateral_error_limit > 0):
             raise ValueError(f"lateral_error_limit must be None or > 0 m, got {self.lateral_error_limit}")
+        if not (np.isfinite(self.lateral_return_speed) and self.lateral_return_speed >= 0):
+            raise ValueError(f"lateral_return_speed must be >= 0 m/s, got {self.lateral_return_speed}")
         if self.lane_obstacles not in ("not_steppable", "hazard"):
             raise ValueError("lane_obstacles must be 'not_steppable' or 'hazard', got "
                              f"{self.lane_obstacles!r}")
@@ -640,21 +649,20 @@ class ResidualModule:
     def residuals_for_mpc(self, stances: tuple[str, ...]):
         """``(Â, B̂, b̂)`` per mode (leading axis n_modes) of the configured structure, times the gain.
 
-        ``residual_use="offset"``: each mode's residual evaluated at the last sample, a constant; None when
-        that sample is of another stance than the current one (just after a switch). There the sample has
-        the old stance foot and its force fading to zero, and the estimate, fitted on samples in which the
-        foot did not move, extrapolates in the foot position: offsets of 3-6 m/s² on the CoM acceleration,
-        and a first plan of every stance with footholds 0.5 m off (measured on flat ground at 0.5 m/s)."""
+        ``residual_use="offset"``: each mode's residual evaluated at the last sample, a constant. Just after a
+        switch that sample is the old stance's (its foot, its force fading to zero), and the estimate, fitted
+        on samples in which the foot did not move, extrapolates: offsets of 3-6 m/s² on the CoM
+        acceleration in the first solve of every stance (flat ground, 0.5 m/s). ``offset_at_switch``:
+        ``"last_sample"`` uses it anyway (the tuned default), ``"none"`` gives no residual for that solve."""
         g = self.config.residual_gain
+        est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
         if self.config.residual_use == "offset":
             last = getattr(self, "last_z", None)
-            if last is None or last[0] != stances[0]:
+            if last is None or (last[0] != stances[0] and self.config.offset_at_switch == "none"):
                 return None
-            est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
             _, z, u = last
             offs = np.stack([a @ z + b @ u + c for a, b, c in est])
             return (np.zeros((len(stances), 12, 15)), np.zeros((len(stances), 12, 5)), g * offs)
-        est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
         return tuple(g * np.stack([e[k] for e in est]) for k in range(3))
 
 
@@ -785,6 +793,15 @@ class ControllerStack:
         if limit is not None:
             ref[1] = float(np.clip(ref[1], x[1] - limit, x[1] + limit))
         return ref
+
+    def _return_velocity(self, t: float, x) -> float:
+        """Sideways velocity (m/s) added to the MPC's reference towards the reference path:
+        (path y − CoM y) / 1 s, clipped to ± ``lateral_return_speed`` (0: off). The position carrot
+        (``lateral_error_limit``) alone left a robot pushed off the walkway walking 3.8 m beside it."""
+        cap = self.config.lateral_return_speed
+        if cap <= 0 or self.home is None:
+            return 0.0
+        return float(np.clip(self.reference_xy(t)[1] - float(x[1]), -cap, cap))
 
     def _advance_lane(self, t: float) -> float:
         """The lane offset (m) at ``t``: towards the chosen lane at most ``lane_rate`` m/s."""
@@ -967,7 +984,7 @@ class ControllerStack:
             if self.perception.enabled:
                 ground = self.perception.height_fn(float(stance_foot[2]))
             reference = self._mpc_reference(t, obs.x)
-            velocity = (cfg.speed, cfg.lateral_speed + self.lane_velocity)
+            velocity = (cfg.speed, cfg.lateral_speed + self.lane_velocity + self._return_velocity(t, obs.x))
 
             def replan(footholds=None, regions=None):
                 """One MPC solve of this step, with the given foothold pins or boxes."""

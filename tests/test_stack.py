@@ -149,5 +149,13 @@ def test_offset_residual_is_the_estimate_at_the_last_sample_of_the_same_stance(s
     Ahat, Bhat, chat = residual._get(cfg.residual_structure, "left").estimate()
     np.testing.assert_allclose(c_hat[0], Ahat @ z_last[:15] + Bhat @ u + chat, atol=1e-12)
     np.testing.assert_allclose(c_hat[0], true_W @ z_last, atol=0.05)  # the window has learnt the residual
-    # just after a switch the last sample is the other stance's: no residual for that solve
+    # just after a switch the last sample is the other stance's: still used by default, none with "none"
+    switched = residual.residuals_for_mpc(("right", "left", "right"))
+    Ahat, Bhat, chat = residual._get(cfg.residual_structure, "right").estimate()
+    np.testing.assert_allclose(switched[2][0], Ahat @ z_last[:15] + Bhat @ u + chat, atol=1e-12)
+    cfg_none = cfg.replace(offset_at_switch="none")
+    residual.config = cfg_none
     assert residual.residuals_for_mpc(("right", "left", "right")) is None
+    np.testing.assert_allclose(residual.residuals_for_mpc(("left", "right", "left"))[2], c_hat, atol=1e-12)
+    with pytest.raises(ValueError, match="offset_at_switch"):
+        StackConfig(offset_at_switch="zero")

@@ -118,6 +118,15 @@ def test_lane_choice_clears_both_foot_lines(obstacles):
     assert ref[1] == pytest.approx(0.35) and ref[0] == pytest.approx(carrot.reference_xy(t0 + 1.0)[0])
     with pytest.raises(ValueError, match="lateral_error_limit"):
         StackConfig(lateral_error_limit=0.0)
+    # lateral_return_speed: a sideways velocity reference (path y - CoM y) / 1 s, clipped
+    back = ControllerStack(StackConfig(perception=True, lateral_return_speed=0.1))
+    back.home = np.array([0.0, 0.0])
+    assert back._return_velocity(t0 + 1.0, x) == pytest.approx(-0.1)  # 0.4 m off: the cap
+    x[1] = -0.03
+    assert back._return_velocity(t0 + 1.0, x) == pytest.approx(0.03)
+    assert carrot._return_velocity(t0 + 1.0, x) == 0.0  # off by default
+    with pytest.raises(ValueError, match="lateral_return_speed"):
+        StackConfig(lateral_return_speed=-0.1)
 
 
 def test_best_support_fallback_on_a_strip_narrower_than_the_foot():
