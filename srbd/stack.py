@@ -109,6 +109,9 @@ class StackConfig:
     one-foothold repair; 0 = off), ``footstep_radius`` (m: the candidate grid's radius round each nominal
     foothold), ``footstep_nominal`` (``"mpc"``: the nominal footholds are the MPC's own over its horizon;
     ``"stride"``: only its first, the later ones a stride on from the stance and first footholds),
+    ``footstep_along_scale`` (the along-heading part of the plan's distances weighted this much more),
+    ``footstep_region`` (m; > 0: instead of pins, boxes of safe foot centres of at most this half-size
+    round the planned footholds, inside which the MPC places them; 0 = pins),
     ``lane_offsets`` (m, perception: candidate lateral offsets of the reference path; () = off): at every
     map update the path moves to the offset whose two foot lines (± the nominal half step width,
     ± ``lane_clearance`` m) stay free of obstacles furthest ahead of the CoM (``lane_obstacles``:
@@ -276,8 +279,13 @@ class StackConfig:
             raise ValueError(f"footstep_nominal must be 'mpc' or 'stride', got {self.footstep_nominal!r}")
         if self.footstep_plan and self.footstep_pins < 1:
             raise ValueError("footstep_plan needs footstep_pins >= 1")
+        if self.footstep_plan and not self.foothold_footprint > 0:
+            raise ValueError("footstep_plan plans whole-foot footholds: it needs foothold_footprint > 0")
         if not (np.isfinite(self.footstep_radius) and self.footstep_radius > 0):
             raise ValueError(f"footstep_radius must be > 0 m, got {self.footstep_radius}")
+        for name in ("footstep_along_scale", "footstep_region"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not (self.w_force >= 0 and np.isfinite(self.w_force)):
             raise ValueError(f"w_force must be >= 0, got {self.w_force}")
 
@@ -994,7 +1002,7 @@ class ControllerStack:
 
             sol = replan()
             if self.perception.enabled and sol.ok:
-                if cfg.footstep_plan and cfg.foothold_footprint > 0:
+                if cfg.footstep_plan:
                     self._plan_footsteps(replan, mode, stance_foot, sol, yaw)
                 else:
                     self._perceive_foothold(replan, mode, stance_foot, sol, yaw)

@@ -260,4 +260,8 @@ def test_footstep_plan_pins_or_boxes_the_planned_footholds():
     with pytest.raises(ValueError, match="footstep_nominal"):
         StackConfig(footstep_nominal="lane")
     with pytest.raises(ValueError, match="footstep_pins"):
-        StackConfig(footstep_plan=3, footstep_pins=0)
+        StackConfig(footstep_plan=3, footstep_pins=0, foothold_footprint=0.12)
+    with pytest.raises(ValueError, match="foothold_footprint"):
+        StackConfig(footstep_plan=3)
+    with pytest.raises(ValueError, match="footstep_region"):
+        StackConfig(footstep_region=-0.1)
