@@ -19,7 +19,9 @@ round each nominal foothold:
   asks for a step outside it (a capture step), the plan still keeps to safe cells.
 
 Arrays only (numpy, OpenCV); nothing here knows the robot. The exact optimum of this discrete problem is
-checked against brute-force enumeration in ``tests/test_footsteps.py``.
+checked against brute-force enumeration in ``tests/test_footsteps.py``. Handed to the MPC as pins or boxes
+(``srbd.stack.StackConfig.footstep_plan``) it did not make the potholes walk better: a kinematic plan moves
+feet away from where the CoM dynamics want them (issue 11's note has the measurements).
 """
 
 from __future__ import annotations
@@ -96,10 +98,12 @@ def footstep_masks(pmap: PlannerMap, half_length: float, half_width: float, yaw:
     known = np.isfinite(hm.heights)
     ok = (pmap.steppable | ~known).astype(np.uint8)
     fits = cv2.erode(ok, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1).astype(bool)
-    big = np.float32(1e6)
+    big = 1e6  # unseen cells: below every height for the max filter, above every one for the min filter
     h = hm.heights.astype(np.float32)
-    hi = cv2.dilate(np.where(known, h, -big), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=-1e6)
-    lo = cv2.erode(np.where(known, h, big), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1e6)
+    hi = cv2.dilate(np.where(known, h, -big).astype(np.float32), kernel, borderType=cv2.BORDER_CONSTANT,
+                    borderValue=-big)
+    lo = cv2.erode(np.where(known, h, big).astype(np.float32), kernel, borderType=cv2.BORDER_CONSTANT,
+                   borderValue=big)
     level = (hi - lo < level_tolerance) | (hi < -big / 2)  # (no known cell under the foot: level)
     return safe, fits & level | safe
 
