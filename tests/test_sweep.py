@@ -111,7 +111,7 @@ def test_shipped_specs_parse_and_match_their_experiment(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "stand_push").mkdir()  # e.g. an output directory named like the spec
     counts = {"residual_accuracy_grid": 4 * 3, "walk_terrain_push": 10 * 5, "calibration_noise_mc": 4 * 3,
-              "stand_push": 6 * 2, "walk_push": 5 * 7, "walk_potholes": 20}
+              "stand_push": 6 * 2, "walk_push": 5 * 7, "walk_potholes": 40}
     assert {p.stem for p in sweep.SPECS_DIR.glob("*.yaml")} == set(counts)
     for name, n_points in counts.items():
         spec = sweep.load_spec(name)

@@ -1,6 +1,7 @@
 # Walking over potholes with perception (srbd.experiments.walk, 0.5 m/s, the walk defaults plus the terrain
 # options, WALK_TERRAIN): six 25 x 25 cm holes, 5 cm deep, drawn from each terrain seed in |y| < 0.3 m of a
-# 2 m walkway; 20 s per run. Seeds 0-9 were the ones the terrain options were tuned on, 10-19 are held out:
+# 2 m walkway; 20 s per run. Seeds 0-9 were the ones the terrain options were tuned on, 10-39 are held out
+# (10-19 since the third session, 20-39 since the fourth):
 #   python -m srbd.experiments.sweep walk_potholes --workers 2
 experiment: walk
 quick: false
@@ -10,7 +11,8 @@ base:
   terrain_adapt: true
   gif: false
 grid:
-  terrain_seed: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]
+  terrain_seed: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19,
+                 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39]
 seeds: 1
 timeout_s: 3600
 exclude_files: ["log/*"]
