@@ -398,8 +398,7 @@ class PerceptionModule:
         self.failures = 0
         self.moved = 0
         self.queries = 0
-        self._mask_map = self._mask = self._mask_key = None  # safe-centre mask of one map snapshot
-        self._steps_map = self._steps_masks = self._steps_key = None  # footstep masks of one snapshot
+        self._masks_map = self._masks = self._masks_key = None  # foot masks of one map snapshot
         if self.planner is not None:
             self.planner.reset()
 
@@ -546,14 +545,10 @@ class PerceptionModule:
         """:meth:`safe_region`, then (``directions``) the nearest safe box ahead of, behind, left and right of
         ``xy`` (half-planes in the heading frame), duplicates (seeds within 4 cm) dropped: the candidates
         among which the MPC's cost chooses. Empty without a safe cell in reach."""
-        from perception.regions import safe_centre_mask, safe_region
+        from perception.regions import safe_region
 
         pmap = self.planner.map
-        key = (round(float(yaw), 2), half_length)
-        if self._mask_map is not pmap or self._mask_key != key:  # one mask per map snapshot and heading
-            self._mask = safe_centre_mask(pmap, half_length, 0.03, yaw)
-            self._mask_map, self._mask_key = pmap, key
-        mask = self._mask
+        mask = self.foot_masks(yaw, half_length)[0]
         X, Y = pmap.height_map.centers()
         if side is not None:
             foot, sign, width = side
@@ -571,23 +566,18 @@ class PerceptionModule:
                 out.append(r)
         return out
 
-    def footstep_masks(self, yaw: float, half_length: float):
-        """``perception.footsteps.footstep_masks`` (safe, possible) of the current map for a foot
-        ``half_length`` m along the heading ``yaw``, ±3 cm across; one pair per map snapshot and heading."""
+    def foot_masks(self, yaw: float, half_length: float):
+        """``perception.footsteps.footstep_masks`` of the current map: (safe, possible) foot centres for a
+        foot ``half_length`` m along the heading ``yaw``, ±3 cm across (``safe`` is
+        ``perception.regions.safe_centre_mask``); one pair per map snapshot and heading (yaw to 0.01 rad)."""
         from perception.footsteps import footstep_masks
 
         pmap = self.planner.map
         key = (round(float(yaw), 2), half_length)
-        if self._steps_map is not pmap or self._steps_key != key:
-            self._steps_masks = footstep_masks(pmap, half_length, 0.03, yaw)
-            self._steps_map, self._steps_key = pmap, key
-        return self._steps_masks
-
-    @staticmethod
-    def footstep_config(radius: float, along_scale: float = 1.0):
-        from perception.footsteps import FootstepPlannerConfig
-
-        return FootstepPlannerConfig(radius=radius, along_scale=along_scale)
+        if self._masks_map is not pmap or self._masks_key != key:
+            self._masks = footstep_masks(pmap, half_length, 0.03, yaw)
+            self._masks_map, self._masks_key = pmap, key
+        return self._masks
 
     def height_fn(self, default: float):
         if self.planner is None:
@@ -663,14 +653,15 @@ class ResidualModule:
         acceleration in the first solve of every stance (flat ground, 0.5 m/s). ``offset_at_switch``:
         ``"last_sample"`` uses it anyway (the tuned default), ``"none"`` gives no residual for that solve."""
         g = self.config.residual_gain
-        est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
         if self.config.residual_use == "offset":
             last = getattr(self, "last_z", None)
             if last is None or (last[0] != stances[0] and self.config.offset_at_switch == "none"):
                 return None
+            est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
             _, z, u = last
             offs = np.stack([a @ z + b @ u + c for a, b, c in est])
             return (np.zeros((len(stances), 12, 15)), np.zeros((len(stances), 12, 5)), g * offs)
+        est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
         return tuple(g * np.stack([e[k] for e in est]) for k in range(3))
 
 
@@ -1036,7 +1027,7 @@ class ControllerStack:
         own ones (past the horizon: the same foot's nominal one a stride on); the first ``footstep_pins``
         pinned in a re-plan (then only the first, when that is infeasible) unless the MPC's own already
         are the plan. ``replan(footholds, regions)`` is one MPC solve of this step."""
-        from perception.footsteps import plan_footsteps
+        from perception.footsteps import FootstepPlannerConfig, plan_footsteps
 
         cfg = self.config
         perception = self.perception
@@ -1054,8 +1045,8 @@ class ControllerStack:
         previous = None
         if self._footstep_previous is not None and self._footstep_previous[0] == liftoff:
             previous = self._footstep_previous[1]
-        safe, possible = perception.footstep_masks(yaw, cfg.foothold_footprint)
-        config = perception.footstep_config(cfg.footstep_radius, cfg.footstep_along_scale)
+        safe, possible = perception.foot_masks(yaw, cfg.foothold_footprint)
+        config = FootstepPlannerConfig(radius=cfg.footstep_radius, along_scale=cfg.footstep_along_scale)
         plan = plan_footsteps(perception.planner.map, safe, possible, seq[0], 1 if mode == "right" else -1,
                               nominal, yaw, config, previous)
         self.footstep_plan = plan
