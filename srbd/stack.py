@@ -1024,9 +1024,10 @@ class ControllerStack:
 
     def _plan_footsteps(self, replan, mode, stance_foot, sol, yaw) -> None:
         """``footstep_plan`` footholds planned jointly on the map (``perception.footsteps``) near the MPC's
-        own ones (past the horizon: the same foot's nominal one a stride on); the first ``footstep_pins``
-        pinned in a re-plan (then only the first, when that is infeasible) unless the MPC's own already
-        are the plan. ``replan(footholds, regions)`` is one MPC solve of this step."""
+        own ones (past the horizon: the same foot's nominal one a stride on); unless the MPC's own already
+        are the plan, the first ``footstep_pins`` are given to a re-plan: with ``footstep_region`` as safe
+        boxes round them, else (or when that is infeasible) pinned, then only the first when that is
+        infeasible too. ``replan(footholds, regions)`` is one MPC solve of this step."""
         from perception.footsteps import FootstepPlannerConfig, plan_footsteps
 
         cfg = self.config
