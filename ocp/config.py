@@ -45,7 +45,10 @@ class MpcConfig:
     Constraints: friction ``mu``; ``cone`` "soc" (exact ‖f_xy‖ ≤ μ f_z) or "pyramid" (inscribed,
     |f_x|, |f_y| ≤ μ/√2 f_z); ``fz_min``/``fz_max`` (N); ``tau_max`` (|τ_y|, |τ_z| bounds, N m); foothold
     reach box ``reach_lower``/``reach_upper`` (m) about the nominal left-foot offset r*_left − p* (mirrored
-    in y for the right foot), enforced at the touchdown and lift-off knots of every planned mode; a foothold
+    in y for the right foot), enforced at the touchdown and lift-off knots of every planned mode (hard, or
+    with ``reach_slack`` > 0 soft: an L1 penalty of ``reach_slack`` per metre of violation, exact, so a plan
+    that meets the box is unchanged, while a foothold pinned out of reach gives the least-violating plan
+    instead of an infeasible QP); a foothold
     given to ``solve(footholds=...)`` (e.g. moved by perception) is pinned to ± ``foothold_tolerance`` (m) in
     x and y, the others may lie anywhere within ± ``free_region`` (m) of their nominal position.
     Residuals: ``residual_structure`` "dense" (every entry of Â, B̂, b̂ a parameter) or "sparse" (only the
@@ -77,6 +80,7 @@ class MpcConfig:
     tau_max: tuple[float, float] = (20.0, 10.0)
     reach_lower: tuple[float, float, float] = (-0.4, -0.05, -0.15)
     reach_upper: tuple[float, float, float] = (0.4, 0.15, 0.1)
+    reach_slack: float = 0.0
     moment_scale: float = 0.1
     foothold_tolerance: float = 0.005
     free_region: float = 5.0
@@ -100,7 +104,7 @@ class MpcConfig:
         object.__setattr__(self, "reach_upper", _tuple(self.reach_upper, 3, "reach_upper"))
         if np.any(np.array(self.reach_lower) > np.array(self.reach_upper)):
             raise ValueError(f"reach_lower {self.reach_lower} must be <= reach_upper {self.reach_upper}")
-        for name in ("foothold_weight",):
+        for name in ("foothold_weight", "reach_slack"):
             value = float(getattr(self, name))
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")

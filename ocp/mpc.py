@@ -365,7 +365,7 @@ class SrbdMpc:
             refresh_time=refreshed - start, solver_time=result.solver_time,
             info=MappingProxyType({
                 "raw_status": result.raw_status, "dropped_residual": info["dropped_residual"],
-                "w": result.w, "y": result.y,
+                "reach_violation": self.qp.reach_violation(result.w), "w": result.w, "y": result.y,
             }),
         )
         self._last, self._last_plan = sol, plan

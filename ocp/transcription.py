@@ -11,7 +11,8 @@ heights), non-negative cone (force/moment bounds, reach box, foothold region, py
 3-D second-order cone ``(μ f_z, f_x, f_y)`` per interval (exact friction cone).
 
 Decision vector (in this order): for each interval t = 1..T the scaled input ``u_t / S`` (5) and the knot
-state ``x_t`` (12), then one foothold ``r_i`` (3) for each planned mode i = 1..M−1. ``S = (m g, m g, m g,
+state ``x_t`` (12), then one foothold ``r_i`` (3) for each planned mode i = 1..M−1 (then, with a soft reach
+box, one slack (3, m) per reach-box knot, ≥ 0, L1-penalized). ``S = (m g, m g, m g,
 m g l, m g l)`` makes the forces O(1). Interval t (mode i(t)) obeys
 
     x_t − x_{t−1} = h_t/2 · (Ā_t ([x_{t−1}; r_i] + [x_t; r_i]) + 2 B̄_t S u_t + 2 b̄_t),
@@ -118,7 +119,9 @@ class CollocationQp:
         self.x_index = tuple(slice(t * (NU + NX) + NU, (t + 1) * (NU + NX)) for t in range(T))
         base = T * (NU + NX)
         self.r_index = tuple(slice(base + i * NR, base + (i + 1) * NR) for i in range(M - 1))
-        self.n = base + (M - 1) * NR
+        n_slack = 2 * (M - 1) * NR if config.reach_slack > 0 else 0  # touchdown and lift-off knot per mode
+        self.slack_index = slice(base + (M - 1) * NR, base + (M - 1) * NR + n_slack)
+        self.n = base + (M - 1) * NR + n_slack
 
         # --- residual structure: which entries of [Ā | B̄ | b̄] (12×21) are parameters -----------------
         if config.residual_structure == "dense":
@@ -178,16 +181,22 @@ class CollocationQp:
             else:
                 soc_rows.append(ca.vertcat(mu * u[2], u[0], u[1]))
         self.reach_knots = []
+        slack = w[self.slack_index]
+        n_reach = 0
         for i in range(1, M):
             knots = (i * K, min((i + 1) * K, T))  # touchdown and lift-off knots of mode i
             self.reach_knots.append(knots)
             for k in knots:
                 offset = r_of(i) - x_of(k)[SLICE_P]
-                nonneg_rows.append(sym["reach_hi"][:, i - 1] - offset)
-                nonneg_rows.append(offset - sym["reach_lo"][:, i - 1])
+                s_k = slack[n_reach * NR : (n_reach + 1) * NR] if n_slack else 0
+                nonneg_rows.append(sym["reach_hi"][:, i - 1] - offset + s_k)
+                nonneg_rows.append(offset - sym["reach_lo"][:, i - 1] + s_k)
+                n_reach += 1
             # absolute foothold region (xy): pins a foothold chosen by perception; wide open by default
             nonneg_rows.append(sym["fbox_hi"][:, i - 1] - r_of(i)[:2])
             nonneg_rows.append(r_of(i)[:2] - sym["fbox_lo"][:, i - 1])
+        if n_slack:
+            nonneg_rows.append(slack)
 
         expr_zero = ca.vertcat(*zero_rows)
         expr_nonneg = ca.vertcat(*nonneg_rows)
@@ -214,6 +223,8 @@ class CollocationQp:
             for i in range(1, M):
                 dr = r_of(i)[:2] - sym["rnom"][:2, i - 1]
                 cost += config.foothold_weight * ca.dot(dr, dr)
+        if n_slack:
+            cost += float(config.reach_slack) * ca.sum1(slack)
 
         # --- QP data: A = −∂e/∂w, b = e(0); P = ∇²J (constant), q = ∇J(0) ----------------------------
         jac = ca.sparsify(-ca.jacobian(expr, w))
@@ -295,10 +306,17 @@ class CollocationQp:
         body = w[: self.T * (NU + NX)].reshape(self.T, NU + NX)
         u = body[:, :NU] * self.input_scale
         x = body[:, NU:].copy()
-        r = w[self.T * (NU + NX) :].reshape(self.M - 1, NR).copy()
+        base = self.T * (NU + NX)
+        r = w[base : base + (self.M - 1) * NR].reshape(self.M - 1, NR).copy()
         return x, u, r
+
+    def reach_violation(self, w: np.ndarray) -> float:
+        """Largest reach-box violation (m) of a solution ``w`` (0 with the hard box)."""
+        s = w[self.slack_index]
+        return float(max(s.max(initial=0.0), 0.0))
 
     def pack(self, x: np.ndarray, u: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Inverse of ``unpack`` (for warm starts and checks)."""
         body = np.hstack([np.asarray(u) / self.input_scale, np.asarray(x)])
-        return np.concatenate([body.ravel(), np.asarray(r).ravel()])
+        slack = np.zeros(self.slack_index.stop - self.slack_index.start)
+        return np.concatenate([body.ravel(), np.asarray(r).ravel(), slack])

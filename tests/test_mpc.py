@@ -507,3 +507,50 @@ def test_full_cost_is_the_transcribed_cost(model):
         want = np.sum(dx ** 2 * q) + np.sum(dx[-1] ** 2 * qf) + np.sum(du ** 2 * r)  # every knot, plus final
         want += cfg.foothold_weight * np.sum((sol.footholds[1:, :2] - rnom[:, :2]) ** 2)
         assert sol.cost == pytest.approx(want, rel=1e-6)
+
+
+def reach_excess(config, params, sol):
+    """Largest reach-box violation (m) of a plan, recomputed from its footholds and CoM knots."""
+    K, worst = config.knots_per_mode, 0.0
+    for i in range(1, config.n_modes):
+        offset = params.feet[0 if sol.stances[i] == "left" else 1] - params.com
+        lo, hi = offset + np.array(config.reach_lower), offset + np.array(config.reach_upper)
+        if sol.stances[i] == "right":
+            lo[1], hi[1] = offset[1] - config.reach_upper[1], offset[1] - config.reach_lower[1]
+        for k in (i * K, min((i + 1) * K, config.n_intervals)):
+            rel = sol.footholds[i] - sol.x[k - 1, 0:3]
+            worst = max(worst, float(np.max(np.maximum(lo - rel, rel - hi))))
+    return worst
+
+
+def test_soft_reach_box(model, params):
+    """``reach_slack`` > 0: a plan inside the box is the hard box's plan (exact penalty); a foothold pinned
+    out of reach, infeasible with the hard box, gives a plan whose reported violation is the one recomputed
+    from its footholds and CoM, and a larger penalty gives a smaller violation."""
+    hard_cfg = MpcConfig(n_modes=3)
+    hard = SrbdMpc(model, hard_cfg)
+    soft_cfg = hard_cfg.replace(reach_slack=1e4)
+    soft = SrbdMpc(model, soft_cfg)
+    assert soft.qp.n == hard.qp.n + 2 * 2 * 3
+    x0, _, _ = model.nominal("left")
+    a, b = hard.solve(x0, velocity=(0.3, 0.0)), soft.solve(x0, velocity=(0.3, 0.0))
+    assert a.ok and b.ok
+    np.testing.assert_allclose(b.footholds, a.footholds, atol=1e-4)
+    np.testing.assert_allclose(b.u, a.u, atol=1e-3 * params.weight)
+    assert b.cost == pytest.approx(a.cost, rel=1e-5, abs=1e-5)
+    assert b.info["reach_violation"] < 1e-6 and a.info["reach_violation"] == 0.0
+    far = [a.footholds[1] + np.array([1.5, 0.0, 0.0])]  # 1.5 m ahead of the free foothold
+    assert hard.solve(x0, velocity=(0.3, 0.0), footholds=far).status == "infeasible"
+    violations = []
+    for weight in (1e2, 1e4):
+        mpc = SrbdMpc(model, hard_cfg.replace(reach_slack=weight))
+        sol = mpc.solve(x0, velocity=(0.3, 0.0), footholds=far)
+        assert sol.ok
+        assert np.abs(sol.footholds[1, :2] - far[0][:2]).max() <= hard_cfg.foothold_tolerance + 1e-7
+        recomputed = reach_excess(hard_cfg, params, sol)
+        assert recomputed > 0.01
+        assert sol.info["reach_violation"] == pytest.approx(recomputed, abs=1e-5)
+        violations.append(recomputed)
+    assert violations[1] < violations[0]
+    with pytest.raises(ValueError, match="reach_slack"):
+        MpcConfig(reach_slack=-1.0)
