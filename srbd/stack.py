@@ -126,6 +126,10 @@ class StackConfig:
     at once; the lagging CoM otherwise built up a 0.5 m error that the MPC then corrected with a fall),
     ``lateral_return_speed`` (m/s; 0 = off): the MPC's lateral velocity reference gets (path y − CoM y) per
     second, clipped to ± this, a gentle return to the path that the carrot does not give,
+    ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned by perception whose re-plan is infeasible
+    (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1 weight
+    (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe foothold;
+    every feasible solve is the hard box's, unchanged,
     ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
     touchdown from contact forces; False = on the schedule only),
@@ -188,6 +192,7 @@ class StackConfig:
     lane_obstacles: str = "not_steppable"
     lateral_error_limit: float | None = None
     lateral_return_speed: float = 0.0
+    pin_reach_slack: float = 0.0
     swing_duration: float | None = None
     use_contact: bool = True
     freeze_fraction: float = 0.7
@@ -256,6 +261,8 @@ class StackConfig:
         if self.lateral_error_limit is not None and not (
                 np.isfinite(self.lateral_error_limit) and self.lateral_error_limit > 0):
             raise ValueError(f"lateral_error_limit must be None or > 0 m, got {self.lateral_error_limit}")
+        if not (np.isfinite(self.pin_reach_slack) and self.pin_reach_slack >= 0):
+            raise ValueError(f"pin_reach_slack must be >= 0, got {self.pin_reach_slack}")
         if not (np.isfinite(self.lateral_return_speed) and self.lateral_return_speed >= 0):
             raise ValueError(f"lateral_return_speed must be >= 0 m/s, got {self.lateral_return_speed}")
         if self.lane_obstacles not in ("not_steppable", "hazard"):
@@ -674,14 +681,21 @@ class MpcModule:
         self.config = config
         self.model = model
         self.mpc = SrbdMpc(model, config.mpc, solver=config.solver)
+        self.soft_mpc = None  # the same QP with a soft reach box, for pinned re-plans out of reach
+        if config.pin_reach_slack > 0:
+            self.soft_mpc = SrbdMpc(model, config.mpc.replace(reach_slack=config.pin_reach_slack),
+                                    solver=config.solver)
         self.reset()
 
     def reset(self) -> None:
         self.mpc.reset()
+        if self.soft_mpc is not None:
+            self.soft_mpc.reset()
         self.solution = None
         self.t_solve = -np.inf
         self.solves = 0
         self.failures = 0
+        self.soft_solves = 0
         self.solved_now = False
 
     def due(self, t: float, switched: bool, tick: int) -> bool:
@@ -691,10 +705,15 @@ class MpcModule:
                ground_height, footholds, previous_ground=None, foothold_regions=None, velocity=None):
         if velocity is None:
             velocity = (self.config.speed, self.config.lateral_speed)
-        sol = self.mpc.solve(x, phase=phase, stance=stance, stance_foot=stance_foot, velocity=velocity,
-                             residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
-                             footholds=footholds, previous_ground=previous_ground,
-                             foothold_regions=foothold_regions)
+        args = dict(phase=phase, stance=stance, stance_foot=stance_foot, velocity=velocity,
+                    residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
+                    footholds=footholds, previous_ground=previous_ground, foothold_regions=foothold_regions)
+        sol = self.mpc.solve(x, **args)
+        if self.soft_mpc is not None and sol.status == "infeasible" and footholds is not None:
+            soft = self.soft_mpc.solve(x, **args)
+            self.soft_solves += 1
+            if soft.ok:
+                sol = soft
         self.solution = sol
         self.t_solve = t
         self.solves += 1

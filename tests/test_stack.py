@@ -159,3 +159,40 @@ def test_offset_residual_is_the_estimate_at_the_last_sample_of_the_same_stance(s
     np.testing.assert_allclose(residual.residuals_for_mpc(("left", "right", "left"))[2], c_hat, atol=1e-12)
     with pytest.raises(ValueError, match="offset_at_switch"):
         StackConfig(offset_at_switch="zero")
+
+
+def test_pin_reach_slack_replans_only_an_infeasible_pin():
+    """``pin_reach_slack``: every feasible solve is the hard reach box's, bitwise; a foothold pinned out of
+    reach, infeasible with the hard box (the plain module keeps the previous plan), is planned with the soft
+    box: the foot where it was pinned, the reach violation reported."""
+    from ocp import MpcConfig
+    from srbd import SrbdModel, SrbdParams
+    from srbd.stack import MpcModule
+
+    params = SrbdParams(mass=32.94, inertia=[[2.037, 0.0, -0.421], [0.0, 1.740, 0.0], [-0.421, 0.0, 0.912]],
+                        com=[0.0, 0.0, 0.829], feet=[[0.0, 0.135, 0.0], [0.0, -0.135, 0.0]])
+    model = SrbdModel(params)
+    mpc = MpcConfig(n_modes=3)
+    plain = MpcModule(StackConfig(mpc=mpc), model)
+    soft = MpcModule(StackConfig(mpc=mpc, pin_reach_slack=1e4), model)
+    assert plain.soft_mpc is None and soft.soft_mpc.config.reach_slack == 1e4
+    x0, _, _ = model.nominal("left")
+
+    def solve(module, footholds=None):
+        return module.update(0.0, x0, "left", 0.1, params.feet[0], None, None, 0.0, footholds,
+                             velocity=(0.3, 0.0))
+
+    free_a, free_b = solve(plain), solve(soft)
+    np.testing.assert_array_equal(free_a.u, free_b.u)
+    near = [free_a.footholds[1] + np.array([0.05, 0.02, 0.0])]
+    pin_a, pin_b = solve(plain, near), solve(soft, near)
+    assert pin_a.ok and soft.soft_solves == 0
+    np.testing.assert_array_equal(pin_a.u, pin_b.u)
+    far = [free_a.footholds[1] + np.array([1.5, 0.0, 0.0])]
+    far_a, far_b = solve(plain, far), solve(soft, far)
+    assert far_a.status == "infeasible" and far_a.shifted
+    assert far_b.ok and soft.soft_solves == 1 and soft.solution is far_b
+    assert np.abs(far_b.footholds[1, :2] - far[0][:2]).max() <= mpc.foothold_tolerance + 1e-7
+    assert far_b.info["reach_violation"] > 0.1
+    with pytest.raises(ValueError, match="pin_reach_slack"):
+        StackConfig(pin_reach_slack=-1.0)

@@ -195,6 +195,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
                            flat_ok[k]] for k, (t_, foot, pos, tgt) in enumerate(tds)],
         "perception_updates": stack.perception.updates, "footholds_moved": stack.perception.moved,
         "lane_changes": stack.lane_changes, "footstep_plans_unsafe": stack.footstep_unsafe,
+        "mpc_soft_reach_solves": stack.mpc.soft_solves,
         **tracking_metrics(result, t_start),
         "mpc_solves": result.mpc_solves, "mpc_failures": result.mpc_failures,
         "timing_share": summary["timing_share"], "timing_s": summary["timing_s"],
