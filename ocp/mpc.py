@@ -40,7 +40,10 @@ class MpcSolution:
     shifted in time because this solve failed; ``solve_time``: wall time of the whole step (parameters,
     refresh, solve, unpacking), with ``refresh_time`` and ``solver_time`` (solver-reported) in it.
     ``objective``: the QP's ½wᵀPw + qᵀw; ``cost``: the full transcribed cost (objective + the constant the
-    QP drops), comparable between solves with different references, grounds or foothold boxes.
+    QP drops), comparable between solves with different references, grounds or foothold boxes (with a soft
+    reach box it includes the violation penalty). ``info`` of a fresh plan: ``raw_status``,
+    ``dropped_residual``, ``reach_violation`` (m, the largest, 0 with the hard box), the primal ``w`` and the
+    dual ``y``.
     """
 
     x: np.ndarray

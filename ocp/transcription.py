@@ -312,8 +312,7 @@ class CollocationQp:
 
     def reach_violation(self, w: np.ndarray) -> float:
         """Largest reach-box violation (m) of a solution ``w`` (0 with the hard box)."""
-        s = w[self.slack_index]
-        return float(max(s.max(initial=0.0), 0.0))
+        return float(w[self.slack_index].max(initial=0.0))
 
     def pack(self, x: np.ndarray, u: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Inverse of ``unpack`` (for warm starts and checks)."""

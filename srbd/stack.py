@@ -709,6 +709,8 @@ class MpcModule:
                     residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
                     footholds=footholds, previous_ground=previous_ground, foothold_regions=foothold_regions)
         sol = self.mpc.solve(x, **args)
+        # only a certified-infeasible pin: a max-iteration stop is not evidence that the pin is out of reach.
+        # The hard MPC's fallback plan (for its next failure) stays its own last fresh plan.
         if self.soft_mpc is not None and sol.status == "infeasible" and footholds is not None:
             soft = self.soft_mpc.solve(x, **args)
             self.soft_solves += 1
