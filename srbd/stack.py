@@ -126,9 +126,10 @@ class StackConfig:
     at once; the lagging CoM otherwise built up a 0.5 m error that the MPC then corrected with a fall),
     ``lateral_return_speed`` (m/s; 0 = off): the MPC's lateral velocity reference gets (path y − CoM y) per
     second, clipped to ± this, a gentle return to the path that the carrot does not give,
-    ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned by perception whose re-plan is infeasible
-    (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1 weight
-    (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe foothold;
+    ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned (or boxed) by perception whose re-plan is
+    infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
+    weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe
+    foothold;
     every feasible solve is the hard box's, unchanged,
     ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
