@@ -8,20 +8,14 @@ import pytest
 
 import ocp
 from ocp import GaitSchedule, MpcConfig, SrbdMpc
-from srbd import SrbdModel, SrbdParams
+from srbd import SrbdModel
 
 G = 9.81
 
 
 @pytest.fixture(scope="module")
-def params():
-    """Cassie's numbers (from srbd.cassie at height 0.95 m, feet 0.27 m apart), rounded."""
-    return SrbdParams(
-        mass=32.94,
-        inertia=[[2.037, 0.0, -0.421], [0.0, 1.740, 0.0], [-0.421, 0.0, 0.912]],
-        com=[0.0, 0.0, 0.829],
-        feet=[[0.0, 0.135, 0.0], [0.0, -0.135, 0.0]],
-    )
+def params(cassie_rounded_params):
+    return cassie_rounded_params
 
 
 @pytest.fixture(scope="module")

@@ -161,16 +161,15 @@ def test_offset_residual_is_the_estimate_at_the_last_sample_of_the_same_stance(s
         StackConfig(offset_at_switch="zero")
 
 
-def test_pin_reach_slack_replans_only_an_infeasible_pin():
+def test_pin_reach_slack_replans_only_an_infeasible_pin(cassie_rounded_params):
     """``pin_reach_slack``: every feasible solve is the hard reach box's, bitwise; a foothold pinned out of
     reach, infeasible with the hard box (the plain module keeps the previous plan), is planned with the soft
     box: the foot where it was pinned, the reach violation reported."""
     from ocp import MpcConfig
-    from srbd import SrbdModel, SrbdParams
+    from srbd import SrbdModel
     from srbd.stack import MpcModule
 
-    params = SrbdParams(mass=32.94, inertia=[[2.037, 0.0, -0.421], [0.0, 1.740, 0.0], [-0.421, 0.0, 0.912]],
-                        com=[0.0, 0.0, 0.829], feet=[[0.0, 0.135, 0.0], [0.0, -0.135, 0.0]])
+    params = cassie_rounded_params
     model = SrbdModel(params)
     mpc = MpcConfig(n_modes=3)
     plain = MpcModule(StackConfig(mpc=mpc), model)

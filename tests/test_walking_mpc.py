@@ -4,15 +4,13 @@ import numpy as np
 import pytest
 
 from ocp import MpcConfig, SrbdMpc
-from srbd import SrbdModel, SrbdParams
+from srbd import SrbdModel
 from srbd.model import X_SLICES
 
 
 @pytest.fixture(scope="module")
-def model():
-    return SrbdModel(SrbdParams(
-        mass=32.94, inertia=[[2.037, 0.0, -0.421], [0.0, 1.740, 0.0], [-0.421, 0.0, 0.912]],
-        com=[0.0, 0.0, 0.829], feet=[[0.0, 0.135, 0.0], [0.0, -0.135, 0.0]]))
+def model(cassie_rounded_params):
+    return SrbdModel(cassie_rounded_params)
 
 
 def _residuals(rng):
