@@ -129,8 +129,7 @@ class StackConfig:
     ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned (or boxed) by perception whose re-plan is
     infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
     weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe
-    foothold;
-    every feasible solve is the hard box's, unchanged,
+    foothold; every feasible solve is the hard box's, unchanged,
     ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
     touchdown from contact forces; False = on the schedule only),
