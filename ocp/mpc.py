@@ -42,8 +42,10 @@ class MpcSolution:
     ``objective``: the QP's ½wᵀPw + qᵀw; ``cost``: the full transcribed cost (objective + the constant the
     QP drops), comparable between solves with different references, grounds or foothold boxes (with a soft
     reach box it includes the violation penalty). ``info`` of a fresh plan: ``raw_status``,
-    ``dropped_residual``, ``reach_violation`` (m, the largest, 0 with the hard box), the primal ``w`` and the
-    dual ``y``.
+    ``dropped_residual``, ``reach_violation`` (m, the largest, 0 with the hard box), ``reach_margin``
+    ((n_modes−1)×2×3, m: per planned foothold, at its touchdown and lift-off knots, per axis, the distance of
+    ``r_i − p`` to the nearer face of the reach box; ~0 where a bound is active, < 0 violated), the primal
+    ``w`` and the dual ``y``.
     """
 
     x: np.ndarray
@@ -368,11 +370,23 @@ class SrbdMpc:
             refresh_time=refreshed - start, solver_time=result.solver_time,
             info=MappingProxyType({
                 "raw_status": result.raw_status, "dropped_residual": info["dropped_residual"],
-                "reach_violation": self.qp.reach_violation(result.w), "w": result.w, "y": result.y,
+                "reach_violation": self.qp.reach_violation(result.w),
+                "reach_margin": self._reach_margin(x, r), "w": result.w, "y": result.y,
             }),
         )
         self._last, self._last_plan = sol, plan
         return sol
+
+    def _reach_margin(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """(M−1, 2, 3) distance (m) of ``r_i − p(knot)`` to the nearer face of mode i's reach box, at its
+        touchdown and lift-off knots (``x`` holds knots 1..T)."""
+        lo, hi = self.qp.params["reach_lo"], self.qp.params["reach_hi"]
+        margin = np.empty((len(r), 2, NR))
+        for i, knots in enumerate(self.qp.reach_knots):
+            for j, k in enumerate(knots):
+                offset = r[i] - x[k - 1, SLICE_P]
+                margin[i, j] = np.minimum(hi[i] - offset, offset - lo[i])
+        return margin
 
     # ------------------------------------------------------------------------------------------------
     def _fallback(self, plan: GaitPlan, x0: np.ndarray, status: str, start: float,

@@ -41,6 +41,7 @@ IMPACT_HANDLING = ("none", "downweight", "skip")
 STANCE_FORCE = ("jacobian", "track", "none")
 LINEARIZATION = ("nominal", "reference")
 MODE_CODE = {"double": 0, "left": 1, "right": -1}
+REACH_ACTIVE = 0.005  # m: a reach-box face this close to the planned foothold counts as active
 
 
 def _nominal_mpc() -> MpcConfig:
@@ -96,6 +97,10 @@ class StackConfig:
     perception: a moved foothold keeps at least this lateral distance, across the heading, on its own side
     of the stance foot; 0 = any side: the nearest safe cell
     next to a hole was often beside or across the stance foot, where the pinned re-plan is infeasible),
+    ``foothold_inward_weight`` (perception with ``foothold_footprint``: the whole-foot candidates are
+    ranked by their distance from the MPC's foothold with its part towards the stance foot, across the
+    heading, counted this many times: a foot moved inward, under the CoM, can no longer stop the CoM's
+    sideways swing, one moved outward or along the heading still can; 1 = the nearest),
     ``foothold_retries`` (perception: when the re-plan pinned to a moved foothold is infeasible, try up to
     this many further candidates, each > 5 cm from the ones tried; 0 = keep the unpinned plan),
     ``foothold_region`` (m, perception with ``foothold_footprint`` > 0: > 0 gives the MPC, instead of one
@@ -130,6 +135,12 @@ class StackConfig:
     infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
     weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe
     foothold; every feasible solve is the hard box's, unchanged,
+    ``step_timing_advance`` (s; 0 = off): step timing as a decision of the stance: each MPC solve whose next
+    foothold sits on a lateral face of the reach box at touchdown (within 5 mm; the MPC wants the foot
+    further out, or further in, than the leg can go) moves the planned touchdown this much earlier, down to
+    ``step_timing_min_swing`` s after lift-off; the MPC then plans with the shorter stance and the swing
+    trajectory lands sooner. Stepping sooner is the one recovery left when the CoM swings sideways faster
+    than the foot placement can catch (a line-footed biped has no ankle roll torque),
     ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
     touchdown from contact forces; False = on the schedule only),
@@ -175,6 +186,7 @@ class StackConfig:
     foothold_fallback: str = "cell"
     foothold_stride_reach: float = 0.35
     foothold_min_width: float = 0.0
+    foothold_inward_weight: float = 1.0
     foothold_retries: int = 0
     foothold_region: float = 0.0
     foothold_region_choice: bool = False
@@ -193,6 +205,8 @@ class StackConfig:
     lateral_error_limit: float | None = None
     lateral_return_speed: float = 0.0
     pin_reach_slack: float = 0.0
+    step_timing_advance: float = 0.0
+    step_timing_min_swing: float = 0.2
     swing_duration: float | None = None
     use_contact: bool = True
     freeze_fraction: float = 0.7
@@ -240,6 +254,12 @@ class StackConfig:
             raise ValueError(f"freeze_fraction must be in [0, 1], got {self.freeze_fraction}")
         if not (self.swing_height >= 0 and np.isfinite(self.swing_height)):
             raise ValueError(f"swing_height must be >= 0 m, got {self.swing_height}")
+        if not (np.isfinite(self.step_timing_advance) and self.step_timing_advance >= 0):
+            raise ValueError(f"step_timing_advance must be >= 0 s, got {self.step_timing_advance}")
+        if not (np.isfinite(self.step_timing_min_swing)
+                and 0 < self.step_timing_min_swing <= self.mpc.mode_duration):
+            raise ValueError(f"step_timing_min_swing must be in (0, mode_duration], got "
+                             f"{self.step_timing_min_swing}")
         if self.swing_duration is not None and not self.swing_duration > 0:
             raise ValueError(f"swing_duration must be None or > 0 s, got {self.swing_duration}")
         if int(self.control_decimation) != self.control_decimation or self.control_decimation < 1:
@@ -255,6 +275,8 @@ class StackConfig:
             raise ValueError(f"foothold_stride_reach must be > 0 m, got {self.foothold_stride_reach}")
         if not (np.isfinite(self.foothold_min_width) and self.foothold_min_width >= 0):
             raise ValueError(f"foothold_min_width must be >= 0 m, got {self.foothold_min_width}")
+        if not (np.isfinite(self.foothold_inward_weight) and self.foothold_inward_weight >= 1):
+            raise ValueError(f"foothold_inward_weight must be >= 1, got {self.foothold_inward_weight}")
         object.__setattr__(self, "lane_offsets", tuple(float(d) for d in np.atleast_1d(self.lane_offsets)))
         if not all(np.isfinite(self.lane_offsets)):
             raise ValueError(f"lane_offsets must be finite (m), got {self.lane_offsets}")
@@ -787,6 +809,9 @@ class ControllerStack:
         self.footstep_plan = None  # the last perception.footsteps.FootstepPlan
         self._footstep_previous = None  # (lift-off time, first foothold xy) of the last plan
         self.footstep_unsafe = 0  # plans whose pinned footholds were not all on seen safe cells
+        self.touchdowns_advanced = 0  # stances whose touchdown step_timing_advance moved earlier
+        self.touchdown_advance_s = 0.0  # their advances, summed (s)
+        self._advanced_swing = None
         if sim is not None:
             q, v = sim.state()
             self.osc.set_nominal(q)
@@ -991,6 +1016,9 @@ class ControllerStack:
         if self.mpc.due(t, self.gait.switched, tick):
             tm = time.perf_counter()
             phase = self.gait.phase(t)
+            if cfg.step_timing_advance > 0 and self.gait.fsm.planned_touchdown is not None:
+                # the MPC's stance ends at the (possibly advanced) planned touchdown
+                phase = max(cfg.mpc.mode_duration - (self.gait.fsm.planned_touchdown - t), 0.0)
             stances = self.mpc.mpc.gait.plan(phase, mode).stances
             residuals = None
             if cfg.residuals:
@@ -1019,6 +1047,8 @@ class ControllerStack:
                 else:
                     self._perceive_foothold(replan, mode, stance_foot, sol, yaw)
             self.mpc.solved_now = True
+            if cfg.step_timing_advance > 0:
+                self._advance_touchdown(t, self.mpc.solution)
             timers.add("mpc", time.perf_counter() - tm)
         sol = self.mpc.solution
         u = self.mpc.input_at(t)
@@ -1042,6 +1072,24 @@ class ControllerStack:
                          pelvis_rpy=[0.0, 0.0, 0.0],
                          com_xy=xdes[:2] if cfg.com_tracking else None,
                          com_velocity=xdes[6:9] if cfg.com_tracking else None)
+
+    def _advance_touchdown(self, t: float, sol) -> None:
+        """``step_timing_advance``: the planned touchdown ``step_timing_advance`` s earlier (not before
+        ``step_timing_min_swing`` after lift-off, nor within one MPC period of now) when the plan's next
+        foothold is on a lateral face of its reach box at the touchdown knot."""
+        cfg = self.config
+        margin = sol.info.get("reach_margin") if sol.ok and not sol.shifted else None
+        if margin is None or not margin[0, 0, 1] < REACH_ACTIVE:
+            return
+        fsm = self.gait.fsm
+        earliest = max(fsm.swing_start + cfg.step_timing_min_swing, t + 1.0 / cfg.mpc_rate)
+        advanced = max(fsm.planned_touchdown - cfg.step_timing_advance, earliest)
+        if advanced < fsm.planned_touchdown:
+            if self._advanced_swing != fsm.swing_start:  # the first advance of this stance
+                self._advanced_swing = fsm.swing_start
+                self.touchdowns_advanced += 1
+            self.touchdown_advance_s += fsm.planned_touchdown - advanced
+            fsm.planned_touchdown = advanced
 
     def _plan_footsteps(self, replan, mode, stance_foot, sol, yaw) -> None:
         """``footstep_plan`` footholds planned jointly on the map (``perception.footsteps``) near the MPC's
@@ -1161,6 +1209,8 @@ class ControllerStack:
                 lateral = (cands[:, :2] - np.asarray(stance_foot, float)[:2]) @ across
                 side = 1.0 if mode == "right" else -1.0  # the swing foot's side
                 cands = cands[side * lateral >= cfg.foothold_min_width]
+            if cfg.foothold_inward_weight > 1 and len(cands) > 1:
+                cands = self._rank_inward(cands, target, mode, yaw, cfg.foothold_inward_weight)
             if len(cands):
                 perception.moved += int(np.linalg.norm(cands[0, :2] - target[:2]) > 1e-9)
             else:
@@ -1182,6 +1232,18 @@ class ControllerStack:
             replanned = replan(fh[None, :])
             if replanned.ok or len(tried) > cfg.foothold_retries:
                 return
+
+    @staticmethod
+    def _rank_inward(cands, target, mode: str, yaw: float, weight: float) -> np.ndarray:
+        """``cands`` (C, 3) stably re-sorted by the distance from ``target`` with the part towards the
+        stance foot (across the heading ``yaw``; the swing foot is on the left when ``mode`` is "right")
+        scaled by ``weight``."""
+        d = cands[:, :2] - np.asarray(target, float)[:2]
+        heading = np.array([np.cos(yaw), np.sin(yaw)])
+        outward = np.array([-np.sin(yaw), np.cos(yaw)]) * (1.0 if mode == "right" else -1.0)
+        lateral = d @ outward
+        metric = np.hypot(d @ heading, np.where(lateral < 0, weight * lateral, lateral))
+        return cands[np.argsort(metric, kind="stable")]
 
     # ------------------------------------------------------------------------------------------------
     def estimator_sample(self, obs: Observation, contacts_after: dict):

@@ -548,3 +548,33 @@ def test_soft_reach_box(model, params):
     assert violations[1] < violations[0]
     with pytest.raises(ValueError, match="reach_slack"):
         MpcConfig(reach_slack=-1.0)
+
+
+def test_reach_margin_marks_the_active_lateral_face(model, params):
+    """``info["reach_margin"]``: the distance to the reach box's nearer face, equal to the one recomputed
+    from the plan's footholds and CoM knots; a CoM swinging fast towards the swing foot's side puts the next
+    foothold on the box's outer face (margin 0), and a wider box then lets the foot past that face."""
+    cfg = MpcConfig(n_modes=3)
+    mpc = SrbdMpc(model, cfg)
+    x0, _, _ = model.nominal("left")  # left stance: the right foot swings, its outer side is -y
+    K = cfg.knots_per_mode
+    for vy, active in ((0.0, False), (-1.2, True)):
+        x = x0.copy()
+        x[7] = vy
+        sol = mpc.solve(x, velocity=(0.3, 0.0), phase=0.1)
+        assert sol.ok
+        margin = sol.info["reach_margin"]
+        assert margin.shape == (cfg.n_modes - 1, 2, 3)
+        for i in range(1, cfg.n_modes):
+            offset = params.feet[0 if sol.stances[i] == "left" else 1] - params.com
+            lo, hi = offset + np.array(cfg.reach_lower), offset + np.array(cfg.reach_upper)
+            if sol.stances[i] == "right":
+                lo[1], hi[1] = offset[1] - cfg.reach_upper[1], offset[1] - cfg.reach_lower[1]
+            for j, k in enumerate((i * K, min((i + 1) * K, cfg.n_intervals))):
+                rel = sol.footholds[i] - sol.x[k - 1, 0:3]
+                np.testing.assert_allclose(margin[i - 1, j], np.minimum(hi - rel, rel - lo), atol=1e-9)
+        assert margin.min() > -1e-6  # the hard box holds
+        assert (margin[0, 0, 1] < 1e-3) == active
+    wide = SrbdMpc(model, cfg.replace(reach_upper=(0.4, 0.4, 0.1)))  # 0.25 m more outward
+    free = wide.solve(x, velocity=(0.3, 0.0), phase=0.1)
+    assert free.ok and free.footholds[1, 1] < sol.footholds[1, 1] - 0.02

@@ -195,3 +195,72 @@ def test_pin_reach_slack_replans_only_an_infeasible_pin(cassie_rounded_params):
     assert far_b.info["reach_violation"] > 0.1
     with pytest.raises(ValueError, match="pin_reach_slack"):
         StackConfig(pin_reach_slack=-1.0)
+
+
+def test_step_timing_advance_moves_the_touchdown_earlier_only_on_an_active_lateral_face():
+    """``step_timing_advance``: a plan whose next foothold is on a lateral face of the reach box at
+    touchdown moves the FSM's planned touchdown earlier by the advance, never before the minimum swing nor
+    within one MPC period of now; an inner margin, a forward-only face or a shifted plan leave it."""
+    from types import SimpleNamespace
+
+    stack = ControllerStack(StackConfig(step_timing_advance=0.03, step_timing_min_swing=0.2))
+    fsm = stack.gait.fsm
+    fsm.swing_start, fsm.planned_touchdown = 1.0, 1.35
+
+    def plan(lateral_margin, along_margin=0.1, ok=True, shifted=False):
+        margin = np.full((2, 2, 3), 0.1)
+        margin[0, 0, 0], margin[0, 0, 1] = along_margin, lateral_margin
+        return SimpleNamespace(ok=ok, shifted=shifted, info={"reach_margin": margin})
+
+    stack._advance_touchdown(1.05, plan(0.02))
+    stack._advance_touchdown(1.05, plan(0.1, along_margin=0.0))
+    stack._advance_touchdown(1.05, plan(0.0, shifted=True))
+    assert fsm.planned_touchdown == 1.35 and stack.touchdowns_advanced == 0
+    stack._advance_touchdown(1.05, plan(0.001))
+    assert fsm.planned_touchdown == pytest.approx(1.32) and stack.touchdowns_advanced == 1
+    for t in (1.07, 1.09, 1.11, 1.13):
+        stack._advance_touchdown(t, plan(0.0))
+    assert fsm.planned_touchdown == pytest.approx(1.2)  # the minimum swing
+    assert stack.touchdown_advance_s == pytest.approx(0.15) and stack.touchdowns_advanced == 1
+    fsm.planned_touchdown = 1.3
+    stack._advance_touchdown(1.27, plan(0.0))
+    assert fsm.planned_touchdown == pytest.approx(1.29)  # one MPC period (50 Hz) from now
+    fsm.swing_start, fsm.planned_touchdown = 1.35, 1.7  # the next stance counts again
+    stack._advance_touchdown(1.4, plan(0.0))
+    assert stack.touchdowns_advanced == 2
+    for bad in ({"step_timing_advance": -0.01}, {"step_timing_min_swing": 0.0},
+                {"step_timing_min_swing": 0.5}):
+        with pytest.raises(ValueError, match="step_timing"):
+            StackConfig(**bad)
+
+
+@pytest.mark.slow
+def test_step_timing_advance_in_closed_loop_plans_to_the_advanced_touchdown():
+    """Walking with a sideways push and ``step_timing_advance``: touchdowns are advanced, every MPC plan in
+    single stance touches down at the FSM's planned touchdown as it was at the solve, and the swing foot
+    lands early (the FSM's "early" touchdowns)."""
+    from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK
+
+    cfg = stack_config(WALK_STACK + "," + WALK_RESIDUALS + ",step_timing_advance=0.02", speed=0.5,
+                       residuals=True)
+    stack = ControllerStack(cfg)
+    checked = []
+    update = stack.mpc.update
+
+    def checking_update(t, x, stance, phase, *args, **kwargs):
+        planned = stack.gait.fsm.planned_touchdown
+        sol = update(t, x, stance, phase, *args, **kwargs)
+        if sol.ok and planned - t > cfg.mpc.min_remaining:
+            checked.append(sol.touchdown_time - (planned - t))
+        return sol
+
+    stack.mpc.update = checking_update
+    from srbd.closed_loop import make_sim
+
+    sim = make_sim(cfg, cassie=stack.cassie)
+    result = run_closed_loop(stack, sim, 4.0, push=(2.5, np.array([0.0, 60.0, 0.0]), 0.1))
+    sim.close()
+    assert not result.fell
+    assert stack.touchdowns_advanced > 0 and stack.touchdown_advance_s > 0
+    assert len(checked) > 50 and np.abs(checked).max() < 1e-9
+    assert sum(1 for e in result.fsm_events if e[1] == "early") > 0

@@ -265,3 +265,42 @@ def test_footstep_plan_pins_or_boxes_the_planned_footholds():
         StackConfig(footstep_plan=3)
     with pytest.raises(ValueError, match="footstep_region"):
         StackConfig(footstep_region=-0.1)
+
+
+@pytest.mark.parametrize("weight", [1.0, 3.0])
+def test_inward_weight_moves_the_foot_out_of_a_hole_away_from_the_stance_foot(weight):
+    """``foothold_inward_weight``: a right foot aimed into a hole beside the left stance foot is pinned to
+    the whole-foot candidate nearest by the weighted distance (brute force over every candidate), which
+    for weight 1 is the plain nearest, on the inner side of the hole, and for 3 the outer side."""
+    from types import SimpleNamespace
+
+    from srbd.stack import ControllerStack
+
+    stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
+                                        foothold_search_radius=0.3, foothold_inward_weight=weight))
+    planner = stack.perception.planner
+    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y + 0.1) < 0.125)  # y from -0.225 to 0.025
+    pmap = planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+    stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
+    pinned = []
+
+    def replan(footholds=None, regions=None):
+        pinned.append(np.array(footholds)[0])
+        return SimpleNamespace(ok=True)
+
+    stack._perceive_foothold(replan, "left", stance, SimpleNamespace(swing_target=target), 0.0)
+    (fh,) = pinned
+    cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.3)
+    d = cands[:, :2] - target[:2]
+    outward = -d[:, 1]  # the right foot's side is -y
+    metric = np.hypot(d[:, 0], np.where(outward < 0, weight * outward, outward))
+    np.testing.assert_allclose(fh, cands[np.argmin(metric)])
+    if weight == 1.0:
+        assert fh[1] > 0.025  # the nearest: between the hole and the stance foot
+    else:
+        assert fh[1] < -0.225  # beyond the hole, on the swing foot's own side
+    with pytest.raises(ValueError, match="foothold_inward_weight"):
+        StackConfig(foothold_inward_weight=0.5)

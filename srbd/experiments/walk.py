@@ -196,6 +196,8 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "perception_updates": stack.perception.updates, "footholds_moved": stack.perception.moved,
         "lane_changes": stack.lane_changes, "footstep_plans_unsafe": stack.footstep_unsafe,
         "mpc_soft_reach_solves": stack.mpc.soft_solves,
+        "touchdowns_advanced": stack.touchdowns_advanced,
+        "touchdown_advance_s": round(stack.touchdown_advance_s, 4),
         **tracking_metrics(result, t_start),
         "mpc_solves": result.mpc_solves, "mpc_failures": result.mpc_failures,
         "timing_share": summary["timing_share"], "timing_s": summary["timing_s"],
