@@ -139,8 +139,9 @@ class StackConfig:
     foothold sits on a lateral face of the reach box at touchdown (within 5 mm; the MPC wants the foot
     further out, or further in, than the leg can go) moves the planned touchdown this much earlier, down to
     ``step_timing_min_swing`` s after lift-off; the MPC then plans with the shorter stance and the swing
-    trajectory lands sooner. Stepping sooner is the one recovery left when the CoM swings sideways faster
-    than the foot placement can catch (a line-footed biped has no ankle roll torque),
+    trajectory lands sooner (not on a swing up or down a step, > 1 cm: a hurried one caught the riser).
+    Stepping sooner is the one recovery left when the CoM swings sideways faster than the foot placement
+    can catch (a line-footed biped has no ankle roll torque),
     ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
     touchdown from contact forces; False = on the schedule only),
@@ -1076,11 +1077,14 @@ class ControllerStack:
     def _advance_touchdown(self, t: float, sol) -> None:
         """``step_timing_advance``: the planned touchdown ``step_timing_advance`` s earlier (not before
         ``step_timing_min_swing`` after lift-off, nor within one MPC period of now) when the plan's next
-        foothold is on a lateral face of its reach box at the touchdown knot."""
+        foothold is on a lateral face of its reach box at the touchdown knot, and level (1 cm) with the
+        swing foot's lift-off."""
         cfg = self.config
         margin = sol.info.get("reach_margin") if sol.ok and not sol.shifted else None
         if margin is None or not margin[0, 0, 1] < REACH_ACTIVE:
             return
+        if self._liftoff_ground is not None and abs(float(sol.swing_target[2]) - self._liftoff_ground) > 0.01:
+            return  # a swing up or down a step keeps its full time (a hurried one caught the riser)
         fsm = self.gait.fsm
         earliest = max(fsm.swing_start + cfg.step_timing_min_swing, t + 1.0 / cfg.mpc_rate)
         advanced = max(fsm.planned_touchdown - cfg.step_timing_advance, earliest)

@@ -200,21 +200,26 @@ def test_pin_reach_slack_replans_only_an_infeasible_pin(cassie_rounded_params):
 def test_step_timing_advance_moves_the_touchdown_earlier_only_on_an_active_lateral_face():
     """``step_timing_advance``: a plan whose next foothold is on a lateral face of the reach box at
     touchdown moves the FSM's planned touchdown earlier by the advance, never before the minimum swing nor
-    within one MPC period of now; an inner margin, a forward-only face or a shifted plan leave it."""
+    within one MPC period of now; an inner margin, a forward-only face, a shifted plan or a swing up a step
+    leave it."""
     from types import SimpleNamespace
 
     stack = ControllerStack(StackConfig(step_timing_advance=0.03, step_timing_min_swing=0.2))
     fsm = stack.gait.fsm
     fsm.swing_start, fsm.planned_touchdown = 1.0, 1.35
 
-    def plan(lateral_margin, along_margin=0.1, ok=True, shifted=False):
+    stack._liftoff_ground = 0.0
+
+    def plan(lateral_margin, along_margin=0.1, ok=True, shifted=False, height=0.004):
         margin = np.full((2, 2, 3), 0.1)
         margin[0, 0, 0], margin[0, 0, 1] = along_margin, lateral_margin
-        return SimpleNamespace(ok=ok, shifted=shifted, info={"reach_margin": margin})
+        return SimpleNamespace(ok=ok, shifted=shifted, info={"reach_margin": margin},
+                               swing_target=np.array([0.3, -0.1, height]))
 
     stack._advance_touchdown(1.05, plan(0.02))
     stack._advance_touchdown(1.05, plan(0.1, along_margin=0.0))
     stack._advance_touchdown(1.05, plan(0.0, shifted=True))
+    stack._advance_touchdown(1.05, plan(0.0, height=0.05))  # up a step
     assert fsm.planned_touchdown == 1.35 and stack.touchdowns_advanced == 0
     stack._advance_touchdown(1.05, plan(0.001))
     assert fsm.planned_touchdown == pytest.approx(1.32) and stack.touchdowns_advanced == 1
