@@ -503,14 +503,20 @@ def test_full_cost_is_the_transcribed_cost(model):
         assert sol.cost == pytest.approx(want, rel=1e-6)
 
 
+def reach_box(config, params, stance):
+    """The reach box ``(lo, hi)`` (3 each, m) of a foot on ``stance`` about the CoM, from the SRBD numbers."""
+    offset = params.feet[0 if stance == "left" else 1] - params.com
+    lo, hi = offset + np.array(config.reach_lower), offset + np.array(config.reach_upper)
+    if stance == "right":
+        lo[1], hi[1] = offset[1] - config.reach_upper[1], offset[1] - config.reach_lower[1]
+    return lo, hi
+
+
 def reach_excess(config, params, sol):
     """Largest reach-box violation (m) of a plan, recomputed from its footholds and CoM knots."""
     K, worst = config.knots_per_mode, 0.0
     for i in range(1, config.n_modes):
-        offset = params.feet[0 if sol.stances[i] == "left" else 1] - params.com
-        lo, hi = offset + np.array(config.reach_lower), offset + np.array(config.reach_upper)
-        if sol.stances[i] == "right":
-            lo[1], hi[1] = offset[1] - config.reach_upper[1], offset[1] - config.reach_lower[1]
+        lo, hi = reach_box(config, params, sol.stances[i])
         for k in (i * K, min((i + 1) * K, config.n_intervals)):
             rel = sol.footholds[i] - sol.x[k - 1, 0:3]
             worst = max(worst, float(np.max(np.maximum(lo - rel, rel - hi))))
@@ -566,10 +572,7 @@ def test_reach_margin_marks_the_active_lateral_face(model, params):
         margin = sol.info["reach_margin"]
         assert margin.shape == (cfg.n_modes - 1, 2, 3)
         for i in range(1, cfg.n_modes):
-            offset = params.feet[0 if sol.stances[i] == "left" else 1] - params.com
-            lo, hi = offset + np.array(cfg.reach_lower), offset + np.array(cfg.reach_upper)
-            if sol.stances[i] == "right":
-                lo[1], hi[1] = offset[1] - cfg.reach_upper[1], offset[1] - cfg.reach_lower[1]
+            lo, hi = reach_box(cfg, params, sol.stances[i])
             for j, k in enumerate((i * K, min((i + 1) * K, cfg.n_intervals))):
                 rel = sol.footholds[i] - sol.x[k - 1, 0:3]
                 np.testing.assert_allclose(margin[i - 1, j], np.minimum(hi - rel, rel - lo), atol=1e-9)
