@@ -244,7 +244,7 @@ def test_step_timing_advance_in_closed_loop_plans_to_the_advanced_touchdown():
     """Walking with a sideways push and ``step_timing_advance``: touchdowns are advanced, every MPC plan in
     single stance touches down at the FSM's planned touchdown as it was at the solve, and the swing foot
     lands early (the FSM's "early" touchdowns)."""
-    from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK
+    from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK, make_sim
 
     cfg = stack_config(WALK_STACK + "," + WALK_RESIDUALS + ",step_timing_advance=0.02", speed=0.5,
                        residuals=True)
@@ -260,8 +260,6 @@ def test_step_timing_advance_in_closed_loop_plans_to_the_advanced_touchdown():
         return sol
 
     stack.mpc.update = checking_update
-    from srbd.closed_loop import make_sim
-
     sim = make_sim(cfg, cassie=stack.cassie)
     result = run_closed_loop(stack, sim, 4.0, push=(2.5, np.array([0.0, 60.0, 0.0]), 0.1))
     sim.close()
