@@ -1208,13 +1208,13 @@ class ControllerStack:
             if len(cands) == 0 and cfg.foothold_fallback_radius > cfg.foothold_search_radius:
                 cands = perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
                                                         radius=cfg.foothold_fallback_radius)
+            # across the heading, towards the swing foot's side
+            outward = np.array([-np.sin(yaw), np.cos(yaw)]) * (1.0 if mode == "right" else -1.0)
             if cfg.foothold_min_width > 0 and len(cands):
-                across = np.array([-np.sin(yaw), np.cos(yaw)])  # to the robot's left
-                lateral = (cands[:, :2] - np.asarray(stance_foot, float)[:2]) @ across
-                side = 1.0 if mode == "right" else -1.0  # the swing foot's side
-                cands = cands[side * lateral >= cfg.foothold_min_width]
+                lateral = (cands[:, :2] - np.asarray(stance_foot, float)[:2]) @ outward
+                cands = cands[lateral >= cfg.foothold_min_width]
             if cfg.foothold_inward_weight > 1 and len(cands) > 1:
-                cands = self._rank_inward(cands, target, mode, yaw, cfg.foothold_inward_weight)
+                cands = self._rank_inward(cands, target, yaw, outward, cfg.foothold_inward_weight)
             if len(cands):
                 perception.moved += int(np.linalg.norm(cands[0, :2] - target[:2]) > 1e-9)
             else:
@@ -1238,13 +1238,12 @@ class ControllerStack:
                 return
 
     @staticmethod
-    def _rank_inward(cands, target, mode: str, yaw: float, weight: float) -> np.ndarray:
-        """``cands`` (C, 3) stably re-sorted by the distance from ``target`` with the part towards the
-        stance foot (across the heading ``yaw``; the swing foot is on the left when ``mode`` is "right")
-        scaled by ``weight``."""
+    def _rank_inward(cands, target, yaw: float, outward, weight: float) -> np.ndarray:
+        """``cands`` (C, 3) stably re-sorted by the distance from ``target`` with the part against
+        ``outward`` (2, the unit vector across the heading ``yaw`` towards the swing foot's side), i.e.
+        towards the stance foot, scaled by ``weight``."""
         d = cands[:, :2] - np.asarray(target, float)[:2]
         heading = np.array([np.cos(yaw), np.sin(yaw)])
-        outward = np.array([-np.sin(yaw), np.cos(yaw)]) * (1.0 if mode == "right" else -1.0)
         lateral = d @ outward
         metric = np.hypot(d @ heading, np.where(lateral < 0, weight * lateral, lateral))
         return cands[np.argsort(metric, kind="stable")]
