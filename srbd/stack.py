@@ -142,6 +142,9 @@ class StackConfig:
     trajectory lands sooner (not on a swing up or down a step, > 1 cm: a hurried one caught the riser).
     Stepping sooner is the one recovery left when the CoM swings sideways faster than the foot placement
     can catch (a line-footed biped has no ankle roll torque),
+    ``swing_down_speed`` (m/s: after the planned touchdown the swing foot's reference keeps descending at
+    this speed until contact, ``OscConfig.swing_down_speed``; a foot aimed at the surface over an unseen
+    hole otherwise takes 0.17 s to find a 5 cm deeper floor, the stance foot holding the CoM that long),
     ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
     touchdown from contact forces; False = on the schedule only),
@@ -208,6 +211,7 @@ class StackConfig:
     pin_reach_slack: float = 0.0
     step_timing_advance: float = 0.0
     step_timing_min_swing: float = 0.2
+    swing_down_speed: float = 0.3
     swing_duration: float | None = None
     use_contact: bool = True
     freeze_fraction: float = 0.7
@@ -286,6 +290,8 @@ class StackConfig:
             raise ValueError(f"lateral_error_limit must be None or > 0 m, got {self.lateral_error_limit}")
         if not (np.isfinite(self.pin_reach_slack) and self.pin_reach_slack >= 0):
             raise ValueError(f"pin_reach_slack must be >= 0, got {self.pin_reach_slack}")
+        if not (np.isfinite(self.swing_down_speed) and self.swing_down_speed > 0):
+            raise ValueError(f"swing_down_speed must be > 0 m/s, got {self.swing_down_speed}")
         if not (np.isfinite(self.lateral_return_speed) and self.lateral_return_speed >= 0):
             raise ValueError(f"lateral_return_speed must be >= 0 m/s, got {self.lateral_return_speed}")
         if self.lane_obstacles not in ("not_steppable", "hazard"):
@@ -772,6 +778,7 @@ class ControllerStack:
         osc_cfg = OscConfig(stance_force=config.stance_force, w_force=config.w_force,
                             swing_height=config.swing_height, impact_invariant=config.impact_invariant,
                             swing_step_profile=config.swing_step_profile,
+                            swing_down_speed=config.swing_down_speed,
                             w_com_sagittal=1.0 if config.com_tracking else 0.0)
         self.osc = LowLevelController.from_cassie(self.cassie, osc_cfg)
         self.gait = GaitScheduler(config)

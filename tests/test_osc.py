@@ -212,8 +212,10 @@ def test_swing_trajectory_endpoints_and_derivatives():
         _, vel, acc = swing_trajectory(p0, p1, t0, t1, t, apex)
         assert np.allclose((p_plus - p_minus) / (2 * eps), vel, atol=1e-6)
         assert np.allclose((v_plus - v_minus) / (2 * eps), acc, atol=1e-4)
-    late = swing_trajectory(p0, p1, t0, t1, 1.5, apex, down_speed=0.3)[0]
-    assert late[2] == pytest.approx(p1[2] - 0.03)
+    for speed in (0.3, 1.0):  # past t1 the point descends at down_speed below the target
+        late, late_vel, _ = swing_trajectory(p0, p1, t0, t1, 1.5, apex, down_speed=speed)
+        assert late[2] == pytest.approx(p1[2] - 0.1 * speed) and late_vel[2] == pytest.approx(-speed)
+        assert np.allclose(late[:2], p1[:2])
 
 
 def test_config_validation():

@@ -58,7 +58,8 @@ def test_stack_config_validation():
         stack_config("not_a_field=1")
     for name, bad in (("foothold_search_radius", 0.0), ("foothold_fallback_radius", -0.1),
                       ("foothold_min_width", -0.01), ("foothold_retries", 1.5), ("foothold_region", -1.0),
-                      ("lane_lookahead", 0.0), ("lateral_error_limit", float("nan"))):
+                      ("lane_lookahead", 0.0), ("lateral_error_limit", float("nan")),
+                      ("swing_down_speed", 0.0)):
         with pytest.raises(ValueError, match=name):
             StackConfig(**{name: bad})
     lanes = stack_config("lane_offsets=0;0.15;-0.15,lateral_error_limit=0.1")
@@ -68,6 +69,14 @@ def test_stack_config_validation():
     assert cfg.mpc.knots_per_mode == 4
     assert cfg.to_dict()["mpc"]["knots_per_mode"] == 4
     assert StackConfig().start_time == pytest.approx(1.1)
+
+
+def test_swing_down_speed_reaches_the_osc():
+    from ocp.osc import OscConfig
+
+    assert StackConfig().swing_down_speed == OscConfig().swing_down_speed  # the default is the OSC's
+    stack = ControllerStack(stack_config("swing_down_speed=1.0"))
+    assert stack.osc.config.swing_down_speed == 1.0
 
 
 def test_run_reaches_mpc_and_records(short_run):
