@@ -142,6 +142,9 @@ class StackConfig:
     trajectory lands sooner (not on a swing up or down a step, > 1 cm: a hurried one caught the riser).
     Stepping sooner is the one recovery left when the CoM swings sideways faster than the foot placement
     can catch (a line-footed biped has no ankle roll torque),
+    ``swing_to_safe_foothold`` (perception: when the re-plan pinned to the safe foothold is infeasible,
+    the swing foot still goes to that foothold, while the MPC's forces come from its own plan, whose foothold
+    perception rejected; off: the foot follows that plan into the hole, as does the report's stack),
     ``swing_down_speed`` (m/s: after the planned touchdown the swing foot's reference keeps descending at
     this speed until contact, ``OscConfig.swing_down_speed``; a foot aimed at the surface over an unseen
     hole otherwise takes 0.17 s to find a 5 cm deeper floor, the stance foot holding the CoM that long),
@@ -211,6 +214,7 @@ class StackConfig:
     pin_reach_slack: float = 0.0
     step_timing_advance: float = 0.0
     step_timing_min_swing: float = 0.2
+    swing_to_safe_foothold: bool = False
     swing_down_speed: float = 0.3
     swing_duration: float | None = None
     use_contact: bool = True
@@ -820,6 +824,8 @@ class ControllerStack:
         self.touchdowns_advanced = 0  # stances whose touchdown step_timing_advance moved earlier
         self.touchdown_advance_s = 0.0  # their advances, summed (s)
         self._advanced_swing = None
+        self._safe_swing_target = None  # (lift-off time, foothold (3,)): swing_to_safe_foothold's target
+        self.safe_swing_stances = 0  # stances in which the swing foot went to a foothold the plan did not
         if sim is not None:
             q, v = sim.state()
             self.osc.set_nominal(q)
@@ -1061,7 +1067,7 @@ class ControllerStack:
         sol = self.mpc.solution
         u = self.mpc.input_at(t)
         swing_phase = (t - self.gait.fsm.swing_start) / cfg.mpc.mode_duration
-        target = np.array(sol.swing_target, float)
+        target = self._swing_target_of(sol)
         if self._target_frozen is not None and swing_phase > cfg.freeze_fraction:
             target = self._target_frozen
         self._target_frozen = target
@@ -1162,6 +1168,14 @@ class ControllerStack:
         if not replan(pinned).ok and pins > 1:
             replan(pinned[:1])
 
+    def _swing_target_of(self, sol) -> np.ndarray:
+        """The swing foot's target (3,), m, world: the followed plan's next foothold, or in this swing the
+        safe foothold ``swing_to_safe_foothold`` keeps when the plan pinned to it was infeasible."""
+        safe = self._safe_swing_target
+        if safe is not None and safe[0] == self.gait.fsm.swing_start:
+            return safe[1].copy()
+        return np.array(sol.swing_target, float)
+
     def _perceive_foothold(self, replan, mode, stance_foot, sol, yaw) -> None:
         """The MPC's own next foothold checked against the map: on a not-steppable cell (or, with
         ``foothold_footprint``, a foot not wholly on level steppable cells) re-plan with it moved to the
@@ -1238,11 +1252,20 @@ class ControllerStack:
             if tried and min(np.linalg.norm(fh[:2] - c[:2]) for c in tried) <= 0.05:
                 continue
             if own_foothold_safe(fh):
+                self._safe_swing_target = None
                 return  # the MPC's own foothold is safe
             tried.append(fh)
             replanned = replan(fh[None, :])
-            if replanned.ok or len(tried) > cfg.foothold_retries:
+            if replanned.ok:
+                self._safe_swing_target = None
                 return
+            if len(tried) > cfg.foothold_retries:
+                break
+        if tried and cfg.swing_to_safe_foothold:
+            swing_start = self.gait.fsm.swing_start
+            if self._safe_swing_target is None or self._safe_swing_target[0] != swing_start:
+                self.safe_swing_stances += 1
+            self._safe_swing_target = (swing_start, np.array(tried[0], float))
 
     @staticmethod
     def _rank_inward(cands, target, yaw: float, outward, weight: float) -> np.ndarray:

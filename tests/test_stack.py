@@ -248,6 +248,44 @@ def test_step_timing_advance_moves_the_touchdown_earlier_only_on_an_active_later
             StackConfig(**bad)
 
 
+def test_swing_to_safe_foothold_sends_the_foot_to_the_pin_only_when_its_replan_is_infeasible():
+    """``swing_to_safe_foothold``: a pinned re-plan that fails leaves the swing foot's target at the pinned
+    safe foothold (the plan's own stays with the option off); a feasible re-plan, or the MPC's own foothold
+    found safe, clears it; the next swing does not inherit it."""
+    from types import SimpleNamespace
+
+    calls = []
+
+    def replan_with(ok):
+        def replan(footholds=None, regions=None):
+            calls.append(footholds)
+            return SimpleNamespace(ok=ok)
+        return replan
+
+    own = np.array([0.40, -0.10, 0.0])  # the MPC's foothold, in a hole
+    safe = np.array([0.43, -0.21, 0.0])  # the nearest whole-foot safe spot
+    free = SimpleNamespace(swing_target=own)
+    for option in (False, True):
+        stack = ControllerStack(StackConfig(foothold_footprint=0.12, swing_to_safe_foothold=option))
+        stack.gait.fsm.swing_start = 1.0
+        stack.perception.footprint_candidates = lambda *a, **k: np.array([safe, safe + [0.3, 0, 0]])
+        stack._perceive_foothold(replan_with(False), "left", np.array([0.2, 0.1, 0.0]), free, 0.0)
+        assert np.array_equal(calls[-1], safe[None, :])  # the pin was tried (no retries: once)
+        np.testing.assert_array_equal(stack._swing_target_of(free), safe if option else own)
+        assert stack.safe_swing_stances == int(option)
+        stack._perceive_foothold(replan_with(False), "left", np.array([0.2, 0.1, 0.0]), free, 0.0)
+        assert stack.safe_swing_stances == int(option)  # one count per stance
+        stack.gait.fsm.swing_start = 1.35  # the next swing
+        np.testing.assert_array_equal(stack._swing_target_of(free), own)
+        stack.gait.fsm.swing_start = 1.0
+        stack._perceive_foothold(replan_with(True), "left", np.array([0.2, 0.1, 0.0]), free, 0.0)
+        np.testing.assert_array_equal(stack._swing_target_of(free), own)
+    stack._perceive_foothold(replan_with(False), "left", np.array([0.2, 0.1, 0.0]), free, 0.0)
+    stack.perception.footprint_candidates = lambda *a, **k: np.array([own])
+    stack._perceive_foothold(replan_with(False), "left", np.array([0.2, 0.1, 0.0]), free, 0.0)
+    np.testing.assert_array_equal(stack._swing_target_of(free), own)  # the own foothold is safe now
+
+
 @pytest.mark.slow
 def test_step_timing_advance_in_closed_loop_plans_to_the_advanced_touchdown():
     """Walking with a sideways push and ``step_timing_advance``: touchdowns are advanced, every MPC plan in
