@@ -134,7 +134,9 @@ class StackConfig:
     ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned (or boxed) by perception whose re-plan is
     infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
     weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe
-    foothold; every feasible solve is the hard box's, unchanged,
+    foothold; every feasible solve is the hard box's, unchanged, ``reach_slack_free`` (with
+    ``pin_reach_slack``: an infeasible free solve, e.g. the stance foot out of the box at lift-off as the CoM
+    swings away from it, is re-planned with the soft box too, instead of following the last plan shifted),
     ``step_timing_advance`` (s; 0 = off): step timing as a decision of the stance: each MPC solve whose next
     foothold sits on a lateral face of the reach box at touchdown (within 5 mm; the MPC wants the foot
     further out, or further in, than the leg can go) moves the planned touchdown this much earlier, down to
@@ -212,6 +214,7 @@ class StackConfig:
     lateral_error_limit: float | None = None
     lateral_return_speed: float = 0.0
     pin_reach_slack: float = 0.0
+    reach_slack_free: bool = False
     step_timing_advance: float = 0.0
     step_timing_min_swing: float = 0.2
     swing_to_safe_foothold: bool = False
@@ -294,6 +297,8 @@ class StackConfig:
             raise ValueError(f"lateral_error_limit must be None or > 0 m, got {self.lateral_error_limit}")
         if not (np.isfinite(self.pin_reach_slack) and self.pin_reach_slack >= 0):
             raise ValueError(f"pin_reach_slack must be >= 0, got {self.pin_reach_slack}")
+        if self.reach_slack_free and self.pin_reach_slack <= 0:
+            raise ValueError("reach_slack_free needs pin_reach_slack > 0 (the soft box's weight)")
         if not (np.isfinite(self.swing_down_speed) and self.swing_down_speed > 0):
             raise ValueError(f"swing_down_speed must be > 0 m/s, got {self.swing_down_speed}")
         if not (np.isfinite(self.lateral_return_speed) and self.lateral_return_speed >= 0):
@@ -744,7 +749,8 @@ class MpcModule:
         sol = self.mpc.solve(x, **args)
         # only a certified-infeasible pin: a max-iteration stop is not evidence that the pin is out of reach.
         # The hard MPC's fallback plan (for its next failure) stays its own last fresh plan.
-        if self.soft_mpc is not None and sol.status == "infeasible" and footholds is not None:
+        if self.soft_mpc is not None and sol.status == "infeasible" and (
+                footholds is not None or self.config.reach_slack_free):
             soft = self.soft_mpc.solve(x, **args)
             self.soft_solves += 1
             if soft.ok:

@@ -206,6 +206,37 @@ def test_pin_reach_slack_replans_only_an_infeasible_pin(cassie_rounded_params):
         StackConfig(pin_reach_slack=-1.0)
 
 
+def test_reach_slack_free_replans_an_infeasible_free_solve(cassie_rounded_params):
+    """``reach_slack_free``: a free solve that is infeasible with the hard box (the CoM 0.5 m too high, the
+    footholds below the box's z range at every knot) is shifted without it, and planned with the soft box with
+    it, the violation reported; a feasible free solve is the hard box's, bitwise."""
+    from ocp import MpcConfig
+    from srbd import SrbdModel
+    from srbd.stack import MpcModule
+
+    params = cassie_rounded_params
+    model = SrbdModel(params)
+    mpc = MpcConfig(n_modes=3)
+    plain = MpcModule(StackConfig(mpc=mpc), model)
+    pins_only = MpcModule(StackConfig(mpc=mpc, pin_reach_slack=1e4), model)
+    free = MpcModule(StackConfig(mpc=mpc, pin_reach_slack=1e4, reach_slack_free=True), model)
+    x0, _, _ = model.nominal("left")
+
+    def solve(module, x):
+        return module.update(0.0, x, "left", 0.165, params.feet[0], None, None, 0.0, None,
+                             velocity=(0.5, 0.0))
+
+    np.testing.assert_array_equal(solve(plain, x0).u, solve(free, x0).u)
+    assert free.soft_solves == 0
+    high = x0 + np.eye(12)[2] * 0.5
+    a, b, c = solve(plain, high), solve(pins_only, high), solve(free, high)
+    assert a.status == "infeasible" and a.shifted and b.shifted and pins_only.soft_solves == 0
+    assert c.ok and free.soft_solves == 1 and free.solution is c
+    assert c.info["reach_violation"] > 0.05
+    with pytest.raises(ValueError, match="reach_slack_free"):
+        StackConfig(reach_slack_free=True)
+
+
 def test_step_timing_advance_moves_the_touchdown_earlier_only_on_an_active_lateral_face():
     """``step_timing_advance``: a plan whose next foothold is on a lateral face of the reach box at
     touchdown moves the FSM's planned touchdown earlier by the advance, never before the minimum swing nor
