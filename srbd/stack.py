@@ -135,8 +135,8 @@ class StackConfig:
     infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
     weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe
     foothold; every feasible solve is the hard box's, unchanged, ``reach_slack_free`` (with
-    ``pin_reach_slack``: an infeasible free solve, e.g. the stance foot out of the box at lift-off as the CoM
-    swings away from it, is re-planned with the soft box too, instead of following the last plan shifted),
+    ``pin_reach_slack``: an infeasible free solve, as in a sideways stagger with the CoM swinging away from
+    the stance foot, is re-planned with the soft box too, instead of following the last plan shifted),
     ``step_timing_advance`` (s; 0 = off): step timing as a decision of the stance: each MPC solve whose next
     foothold sits on a lateral face of the reach box at touchdown (within 5 mm; the MPC wants the foot
     further out, or further in, than the leg can go) moves the planned touchdown this much earlier, down to
@@ -144,12 +144,12 @@ class StackConfig:
     trajectory lands sooner (not on a swing up or down a step, > 1 cm: a hurried one caught the riser).
     Stepping sooner is the one recovery left when the CoM swings sideways faster than the foot placement
     can catch (a line-footed biped has no ankle roll torque),
-    ``swing_to_safe_foothold`` (perception: when the re-plan pinned to the safe foothold is infeasible,
-    the swing foot still goes to that foothold, while the MPC's forces come from its own plan, whose foothold
-    perception rejected; off: the foot follows that plan into the hole, as does the report's stack),
+    ``swing_to_safe_foothold`` (perception, the one-foothold repair: when the re-plan pinned to the safe
+    foothold is infeasible, the swing foot still goes to that foothold, while the MPC's forces come from its
+    own plan, whose foothold perception rejected; off: the foot follows that plan, into the hole),
     ``swing_down_speed`` (m/s: after the planned touchdown the swing foot's reference keeps descending at
-    this speed until contact, ``OscConfig.swing_down_speed``; a foot aimed at the surface over an unseen
-    hole otherwise takes 0.17 s to find a 5 cm deeper floor, the stance foot holding the CoM that long),
+    this speed until contact, ``OscConfig.swing_down_speed``; a foot aimed at the surface's height over a
+    hole otherwise takes 0.17 s to find its 5 cm deeper floor, the stance foot holding the CoM that long),
     ``swing_duration`` (s
     from lift-off to the swing trajectory's touchdown; None = the mode duration), ``use_contact`` (FSM
     touchdown from contact forces; False = on the schedule only),
@@ -747,7 +747,8 @@ class MpcModule:
                     residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
                     footholds=footholds, previous_ground=previous_ground, foothold_regions=foothold_regions)
         sol = self.mpc.solve(x, **args)
-        # only a certified-infeasible pin: a max-iteration stop is not evidence that the pin is out of reach.
+        # only a certified-infeasible pin (or free solve, with reach_slack_free): a max-iteration stop is not
+        # evidence that the box cannot be met.
         # The hard MPC's fallback plan (for its next failure) stays its own last fresh plan.
         if self.soft_mpc is not None and sol.status == "infeasible" and (
                 footholds is not None or self.config.reach_slack_free):
