@@ -296,24 +296,25 @@ def test_swing_to_safe_foothold_sends_the_foot_to_the_pin_only_when_its_replan_i
     own = np.array([0.40, -0.10, 0.0])  # the MPC's foothold, in a hole
     safe = np.array([0.43, -0.21, 0.0])  # the nearest whole-foot safe spot
     free = SimpleNamespace(swing_target=own)
+    stance = np.array([0.2, 0.1, 0.0])  # the left stance foot
     for option in (False, True):
         stack = ControllerStack(StackConfig(foothold_footprint=0.12, swing_to_safe_foothold=option))
         stack.gait.fsm.swing_start = 1.0
         stack.perception.footprint_candidates = lambda *a, **k: np.array([safe, safe + [0.3, 0, 0]])
-        stack._perceive_foothold(replan_with(False), "left", np.array([0.2, 0.1, 0.0]), free, 0.0)
+        stack._perceive_foothold(replan_with(False), "left", stance, free, 0.0)
         assert np.array_equal(calls[-1], safe[None, :])  # the pin was tried (no retries: once)
         np.testing.assert_array_equal(stack._swing_target_of(free), safe if option else own)
         assert stack.safe_swing_stances == int(option)
-        stack._perceive_foothold(replan_with(False), "left", np.array([0.2, 0.1, 0.0]), free, 0.0)
+        stack._perceive_foothold(replan_with(False), "left", stance, free, 0.0)
         assert stack.safe_swing_stances == int(option)  # one count per stance
         stack.gait.fsm.swing_start = 1.35  # the next swing
         np.testing.assert_array_equal(stack._swing_target_of(free), own)
         stack.gait.fsm.swing_start = 1.0
-        stack._perceive_foothold(replan_with(True), "left", np.array([0.2, 0.1, 0.0]), free, 0.0)
+        stack._perceive_foothold(replan_with(True), "left", stance, free, 0.0)
         np.testing.assert_array_equal(stack._swing_target_of(free), own)
-    stack._perceive_foothold(replan_with(False), "left", np.array([0.2, 0.1, 0.0]), free, 0.0)
+    stack._perceive_foothold(replan_with(False), "left", stance, free, 0.0)
     stack.perception.footprint_candidates = lambda *a, **k: np.array([own])
-    stack._perceive_foothold(replan_with(False), "left", np.array([0.2, 0.1, 0.0]), free, 0.0)
+    stack._perceive_foothold(replan_with(False), "left", stance, free, 0.0)
     np.testing.assert_array_equal(stack._swing_target_of(free), own)  # the own foothold is safe now
 
 
