@@ -91,12 +91,13 @@ class TickLogger:
             pass
 
 
-def read_log(path) -> dict[str, np.ndarray]:
-    """Concatenate every chunk in ``path`` into ``name -> (ticks, ...)`` arrays (empty dict if none)."""
+def read_log(path, names=None) -> dict[str, np.ndarray]:
+    """Concatenate every chunk in ``path`` into ``name -> (ticks, ...)`` arrays (empty dict if none); with
+    ``names``, only those arrays are read (the others are not decompressed)."""
     files = sorted(Path(path).glob("chunk_*.npz"))
     parts: dict[str, list[np.ndarray]] = {}
     for f in files:
         with np.load(f) as data:
-            for name in data.files:
+            for name in data.files if names is None else [n for n in names if n in data.files]:
                 parts.setdefault(name, []).append(data[name])
     return {name: np.concatenate(vals) for name, vals in parts.items()}

@@ -100,7 +100,7 @@ def classify(run_dirs, window: float = 5.0, rules: EventRules = EventRules()) ->
             skipped.append(str(d))
             continue
         metrics = json.loads(path.read_text())["metrics"]
-        log = read_log(d / "log") if (d / "log").is_dir() else None
+        log = read_log(d / "log", ("t", "mpc_solved", "mpc_ok")) if (d / "log").is_dir() else None
         events = run_events(metrics, log, window, rules)
         runs[str(d)] = {"fell": bool(metrics["fell"]), "time_to_fall_s": metrics.get("time_to_fall_s"),
                         "terrain": metrics.get("terrain"), "has_log": bool(log), "events": events}

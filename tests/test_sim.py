@@ -304,6 +304,8 @@ def test_logger_keeps_complete_chunks_when_interrupted(tmp_path):
     log.close()
     data = read_log(tmp_path / "l")
     assert data["q"].shape == (7, 4) and data["q"][-1, 0] == 6
+    only_t = read_log(tmp_path / "l", names=("t", "absent"))
+    assert list(only_t) == ["t"] and np.array_equal(only_t["t"], data["t"])
     with pytest.raises(ValueError):
         TickLogger(tmp_path / "y", chunk_ticks=0)
     other = TickLogger(tmp_path / "x")
