@@ -43,7 +43,10 @@ class MpcConfig:
     mode's ground to the mode's own over the first ``height_ramp`` s of each mode (smoothstep; 0 = a step at
     the mode boundary, the report's reference; > 0 keeps a terrain step from kicking the CoM).
     Constraints: friction ``mu``; ``cone`` "soc" (exact ‖f_xy‖ ≤ μ f_z) or "pyramid" (inscribed,
-    |f_x|, |f_y| ≤ μ/√2 f_z); ``fz_min``/``fz_max`` (N); ``tau_max`` (|τ_y|, |τ_z| bounds, N m); foothold
+    |f_x|, |f_y| ≤ μ/√2 f_z); ``fz_min``/``fz_max`` (N); ``tau_max`` (|τ_y|, |τ_z| bounds, N m);
+    ``cop_limit`` (m, > 0 adds ``|τ_y| ≤ cop_limit · f_z``: the centre of pressure of the line foot within
+    ± ``cop_limit`` of the foot point along x, a ZMP constraint; 0 = off, the report, where the pitch torque
+    is bounded by ``tau_max`` alone, even at a touchdown with little normal force); foothold
     reach box ``reach_lower``/``reach_upper`` (m) about the nominal left-foot offset r*_left − p* (mirrored
     in y for the right foot), enforced at the touchdown and lift-off knots of every planned mode (hard, or
     with ``reach_slack`` > 0 soft: an L1 penalty of ``reach_slack`` per metre of violation, exact, so a plan
@@ -78,6 +81,7 @@ class MpcConfig:
     fz_min: float = 0.0
     fz_max: float = 1000.0
     tau_max: tuple[float, float] = (20.0, 10.0)
+    cop_limit: float = 0.0
     reach_lower: tuple[float, float, float] = (-0.4, -0.05, -0.15)
     reach_upper: tuple[float, float, float] = (0.4, 0.15, 0.1)
     reach_slack: float = 0.0
@@ -104,7 +108,7 @@ class MpcConfig:
         object.__setattr__(self, "reach_upper", _tuple(self.reach_upper, 3, "reach_upper"))
         if np.any(np.array(self.reach_lower) > np.array(self.reach_upper)):
             raise ValueError(f"reach_lower {self.reach_lower} must be <= reach_upper {self.reach_upper}")
-        for name in ("foothold_weight", "reach_slack"):
+        for name in ("foothold_weight", "reach_slack", "cop_limit"):
             value = float(getattr(self, name))
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")

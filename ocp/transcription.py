@@ -7,8 +7,8 @@ entry that happens to be 0 stays a non-zero). Each MPC step fills the parameter 
 evaluates one CasADi Function through its zero-copy buffer into preallocated ``A.data``, ``b``, ``q``.
 
 QP (Clarabel's form): ``min ½ wᵀPw + qᵀw  s.t.  A w + s = b,  s ∈ K``, K = zero cone (dynamics, foothold
-heights), non-negative cone (force/moment bounds, reach box, foothold region, pyramid if chosen), then one
-3-D second-order cone ``(μ f_z, f_x, f_y)`` per interval (exact friction cone).
+heights), non-negative cone (force/moment bounds, centre of pressure if chosen, reach box, foothold region,
+pyramid if chosen), then one 3-D second-order cone ``(μ f_z, f_x, f_y)`` per interval (exact friction cone).
 
 Decision vector (in this order): for each interval t = 1..T the scaled input ``u_t / S`` (5) and the knot
 state ``x_t`` (12), then one foothold ``r_i`` (3) for each planned mode i = 1..M−1 (then, with a soft reach
@@ -175,6 +175,9 @@ class CollocationQp:
             u = u_of(t)
             nonneg_rows += [u[2] - fz_lo, fz_hi - u[2]]
             nonneg_rows += [tau_hi[0] - u[3], tau_hi[0] + u[3], tau_hi[1] - u[4], tau_hi[1] + u[4]]
+            if config.cop_limit > 0:  # |τ_y| ≤ c f_z, in scaled units (c / l) u_fz ∓ u_τy ≥ 0
+                ratio = config.cop_limit / config.moment_scale
+                nonneg_rows += [ratio * u[2] - u[3], ratio * u[2] + u[3]]
             if config.cone == "pyramid":
                 mp = mu / np.sqrt(2.0)
                 nonneg_rows += [mp * u[2] - u[0], mp * u[2] + u[0], mp * u[2] - u[1], mp * u[2] + u[1]]

@@ -337,6 +337,7 @@ def test_qp_data_bounds_and_objective(mpc_soc, mpc_pyr):
         ({"cone": "cube"}, "cone"),
         ({"fz_min": 10.0, "fz_max": 5.0}, "fz_min"),
         ({"reach_lower": (0.5, 0.0, 0.0)}, "reach_lower"),
+        ({"cop_limit": -0.01}, "cop_limit"),
         ({"residual_structure": "banded"}, "residual_structure"),
         ({"clarabel_tol": 0.0}, "clarabel_tol"),
     ],
@@ -581,3 +582,24 @@ def test_reach_margin_marks_the_active_lateral_face(model, params):
     wide = SrbdMpc(model, cfg.replace(reach_upper=(0.4, 0.4, 0.1)))  # 0.25 m more outward
     free = wide.solve(x, velocity=(0.3, 0.0), phase=0.1)
     assert free.ok and free.footholds[1, 1] < sol.footholds[1, 1] - 0.02
+
+
+def test_cop_limit_bounds_the_pitch_torque_by_the_normal_force(model, params):
+    """|τ_y| ≤ c f_z (the centre of pressure on the line foot): two rows per interval, binding where the
+    unconstrained plan puts its centre of pressure beyond c, and never cheaper than that plan."""
+    rng = np.random.default_rng(3)
+    x0 = perturbed_state(model, rng, scale=1.0)
+    x0[4] = 0.15  # pitched forward: the plan corrects it with the stance foot's pitch torque
+    free_cfg = MpcConfig(n_modes=3)
+    cop_cfg = free_cfg.replace(cop_limit=0.03)
+    free, cop = SrbdMpc(model, free_cfg), SrbdMpc(model, cop_cfg)
+    assert cop.qp.m == free.qp.m + 2 * free.qp.T
+    a = free.solve(x0, phase=0.05, velocity=(0.5, 0.0))
+    b = cop.solve(x0, phase=0.05, velocity=(0.5, 0.0))
+    assert a.ok and b.ok
+    fz, tau_y = b.u[:, 2], b.u[:, 3]
+    tol = 1e-5 * params.weight * cop_cfg.moment_scale
+    assert np.all(np.abs(tau_y) <= cop_cfg.cop_limit * fz + tol)
+    assert np.max(np.abs(a.u[:, 3]) / a.u[:, 2]) > 1.5 * cop_cfg.cop_limit  # the unconstrained plan breaks it
+    assert np.min(cop_cfg.cop_limit * fz - np.abs(tau_y)) < 1e-3 * params.weight * cop_cfg.cop_limit  # active
+    assert b.objective >= a.objective - 1e-6 * abs(a.objective)
