@@ -103,6 +103,12 @@ class StackConfig:
     sideways swing, one moved outward or along the heading still can; 1 = the nearest),
     ``foothold_retries`` (perception: when the re-plan pinned to a moved foothold is infeasible, try up to
     this many further candidates, each > 5 cm from the ones tried; 0 = keep the unpinned plan),
+    ``foothold_cost_gate`` (perception with ``foothold_footprint``; > 1: a feasible pinned re-plan whose
+    full cost is more than this many times the free plan's is not taken at once: up to
+    ``foothold_gate_tries`` further candidates, each > 5 cm from the ones tried, are re-planned in the order
+    of their distance, the first within the gate is taken, else the cheapest; a pin beside the stance foot
+    or across the CoM's path costs the MPC 100-1000 times its free plan, a plan the robot does not follow;
+    0 = off, the nearest feasible pin),
     ``foothold_region`` (m, perception with ``foothold_footprint`` > 0: > 0 gives the MPC, instead of one
     pinned safe point, a box of safe foot centres (``perception.regions``) of at most this half-size about
     the nearest safe cell, inside which it optimizes the foothold; 0 = the pinned point),
@@ -197,6 +203,8 @@ class StackConfig:
     foothold_min_width: float = 0.0
     foothold_inward_weight: float = 1.0
     foothold_retries: int = 0
+    foothold_cost_gate: float = 0.0
+    foothold_gate_tries: int = 4
     foothold_region: float = 0.0
     foothold_region_choice: bool = False
     footstep_plan: int = 0
@@ -316,6 +324,12 @@ class StackConfig:
             raise ValueError(f"foothold_region must be >= 0 m, got {self.foothold_region}")
         if int(self.foothold_retries) != self.foothold_retries or self.foothold_retries < 0:
             raise ValueError(f"foothold_retries must be a non-negative integer, got {self.foothold_retries}")
+        if not (np.isfinite(self.foothold_cost_gate) and (self.foothold_cost_gate == 0
+                                                          or self.foothold_cost_gate > 1)):
+            raise ValueError(f"foothold_cost_gate must be 0 (off) or > 1, got {self.foothold_cost_gate}")
+        if int(self.foothold_gate_tries) != self.foothold_gate_tries or self.foothold_gate_tries < 1:
+            raise ValueError(f"foothold_gate_tries must be a positive integer, got "
+                             f"{self.foothold_gate_tries}")
         for name in ("footstep_plan", "footstep_pins"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 0:
@@ -833,6 +847,8 @@ class ControllerStack:
         self._advanced_swing = None
         self._safe_swing_target = None  # (lift-off time, foothold (3,)): swing_to_safe_foothold's target
         self.safe_swing_stances = 0  # stances in which the swing foot went to a foothold the plan did not
+        self.gated_pins = 0  # pinned re-plans foothold_cost_gate found too costly
+        self.gated_pins_replaced = 0  # ... and replaced by another candidate's re-plan
         if sim is not None:
             q, v = sim.state()
             self.osc.set_nominal(q)
@@ -1189,7 +1205,9 @@ class ControllerStack:
         nearest safe one, pinned; on a steppable cell the map only gave its height (at the nominal foothold,
         or with ``foothold_height_at_target`` at the optimized one). With ``foothold_retries`` an infeasible
         pinned re-plan tries the next candidates (``foothold_min_width`` keeps them on the swing foot's side
-        of the stance foot). ``replan(footholds, regions)`` is one MPC solve of this step."""
+        of the stance foot); with ``foothold_cost_gate`` a feasible one costing more than the gate times the
+        free plan ``sol`` tries the next candidates. ``replan(footholds, regions)`` is one MPC solve of this
+        step."""
         cfg = self.config
         perception = self.perception
         target = np.asarray(sol.swing_target, float)
@@ -1255,19 +1273,36 @@ class ControllerStack:
             fh = perception.query(target[:2])
             cands = np.zeros((0, 3)) if fh is None else fh[None, :]
         tried: list[np.ndarray] = []
+        gate = cfg.foothold_cost_gate * max(float(sol.cost), 1e-9) if cfg.foothold_cost_gate > 0 else None
+        gated: list[tuple[float, int]] = []  # (cost, index in tried) of the feasible re-plans above the gate
+        replanned = None
         for fh in cands:
             if tried and min(np.linalg.norm(fh[:2] - c[:2]) for c in tried) <= 0.05:
                 continue
-            if own_foothold_safe(fh):
+            if own_foothold_safe(fh) and not gated:
                 self._safe_swing_target = None
                 return  # the MPC's own foothold is safe
             tried.append(fh)
             replanned = replan(fh[None, :])
-            if replanned.ok:
+            if replanned.ok and (cfg.foothold_cost_gate <= 0 or replanned.cost <= gate):
                 self._safe_swing_target = None
+                self.gated_pins_replaced += int(bool(gated))
                 return
-            if len(tried) > cfg.foothold_retries:
+            if replanned.ok:
+                self.gated_pins += int(not gated)
+                gated.append((float(replanned.cost), len(tried) - 1))
+            if gated:
+                if len(tried) - 1 - gated[0][1] >= cfg.foothold_gate_tries:
+                    break
+            elif len(tried) > cfg.foothold_retries:
                 break
+        if gated:  # none within the gate: the cheapest feasible one (re-planned unless it was the last)
+            k = min(gated)[1]
+            if k != len(tried) - 1 or not replanned.ok:
+                replan(tried[k][None, :])
+            self._safe_swing_target = None
+            self.gated_pins_replaced += int(k != gated[0][1])
+            return
         if tried and cfg.swing_to_safe_foothold:
             swing_start = self.gait.fsm.swing_start
             if self._safe_swing_target is None or self._safe_swing_target[0] != swing_start:

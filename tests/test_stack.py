@@ -318,6 +318,50 @@ def test_swing_to_safe_foothold_sends_the_foot_to_the_pin_only_when_its_replan_i
     np.testing.assert_array_equal(stack._swing_target_of(free), own)  # the own foothold is safe now
 
 
+def test_foothold_cost_gate_passes_over_a_pin_far_costlier_than_the_free_plan():
+    """``foothold_cost_gate``: the nearest pin is taken unless its re-plan costs more than the gate times the
+    free plan; then the next candidates (> 5 cm apart, at most ``foothold_gate_tries`` more) in order of
+    distance, the first within the gate, else the cheapest feasible one, re-planned last."""
+    from types import SimpleNamespace
+
+    calls = []
+    cands = np.array([[0.43, -0.05, 0.0], [0.45, -0.06, 0.0], [0.55, -0.20, 0.0], [0.30, -0.25, 0.0],
+                      [0.60, -0.30, 0.0]])  # by distance; the second is within 5 cm of the first
+
+    def replan_costing(costs):  # costs: candidate index -> cost (None = infeasible)
+        def replan(footholds=None, regions=None):
+            calls.append(footholds[0].copy())
+            k = int(np.argmin(np.linalg.norm(cands[:, :2] - footholds[0, :2], axis=1)))
+            return SimpleNamespace(ok=costs[k] is not None, cost=costs[k])
+        return replan
+
+    free = SimpleNamespace(swing_target=np.array([0.40, -0.12, 0.0]), cost=20.0)  # own foothold in a hole
+    stance = np.array([0.2, 0.1, 0.0])
+
+    def run(costs, **changes):
+        calls.clear()
+        stack = ControllerStack(StackConfig(foothold_footprint=0.12, **changes))
+        stack.perception.footprint_candidates = lambda *a, **k: cands
+        stack._perceive_foothold(replan_costing(costs), "left", stance, free, 0.0)
+        return [int(np.argmin(np.linalg.norm(cands - c, axis=1))) for c in calls], stack
+
+    costly = {0: 2000.0, 1: 2000.0, 2: 60.0, 3: 30.0, 4: 40.0}
+    order, stack = run(costly)
+    assert order == [0] and stack.gated_pins == 0  # off: the nearest feasible pin
+    order, stack = run(costly, foothold_cost_gate=5.0)  # gate 100: candidate 1 is skipped (< 5 cm)
+    assert order == [0, 2] and (stack.gated_pins, stack.gated_pins_replaced) == (1, 1)
+    order, stack = run({0: 2000.0, 1: 0.0, 2: 500.0, 3: None, 4: 800.0}, foothold_cost_gate=5.0)
+    assert order == [0, 2, 3, 4, 2]  # none within the gate: the cheapest (2) re-planned last
+    assert (stack.gated_pins, stack.gated_pins_replaced) == (1, 1)
+    order, stack = run({0: 300.0, 1: 0.0, 2: 500.0, 3: 30.0, 4: 0.0}, foothold_cost_gate=5.0,
+                       foothold_gate_tries=1)
+    assert order == [0, 2, 0] and stack.gated_pins_replaced == 0  # one more try, then the cheaper
+    order, stack = run({0: 90.0, 1: 0.0, 2: 0.0, 3: 0.0, 4: 0.0}, foothold_cost_gate=5.0)
+    assert order == [0] and stack.gated_pins == 0  # within the gate: as without it
+    with pytest.raises(ValueError, match="foothold_cost_gate"):
+        StackConfig(foothold_cost_gate=0.5)
+
+
 @pytest.mark.slow
 def test_step_timing_advance_in_closed_loop_plans_to_the_advanced_touchdown():
     """Walking with a sideways push and ``step_timing_advance``: touchdowns are advanced, every MPC plan in

@@ -199,6 +199,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "touchdowns_advanced": stack.touchdowns_advanced,
         "touchdown_advance_s": round(stack.touchdown_advance_s, 4),
         "safe_swing_stances": stack.safe_swing_stances,
+        "gated_pins": stack.gated_pins, "gated_pins_replaced": stack.gated_pins_replaced,
         **tracking_metrics(result, t_start),
         "mpc_solves": result.mpc_solves, "mpc_failures": result.mpc_failures,
         "timing_share": summary["timing_share"], "timing_s": summary["timing_s"],
