@@ -301,7 +301,9 @@ def walk_record(result: ClosedLoopResult, stack, overrides: str) -> dict:
 def tracking_metrics(result: ClosedLoopResult, start_time: float) -> dict:
     """RMS / max tracking errors after the MPC took over against the reference (desired) state of the MPC
     cost: CoM position (reference path, height), pelvis roll/pitch/yaw (level), CoM velocity (the command);
-    plus MPC solve-time statistics (ms)."""
+    the departure from the followed plan one MPC period after each solve in single stance (``plan_error_*``:
+    measured minus planned CoM velocity (m/s) and angular velocity (rad/s), RMS over the solves, split by
+    stance; a plan the robot does not follow shows here); plus MPC solve-time statistics (ms)."""
     L = result.log
     if len(L["t"]) == 0:
         return {}
@@ -315,6 +317,16 @@ def tracking_metrics(result: ClosedLoopResult, start_time: float) -> dict:
             out[f"{name}_rms"] = [float(v) for v in np.sqrt(np.mean(err ** 2, axis=0))]
             out[f"{name}_max_abs"] = [float(v) for v in np.max(np.abs(err), axis=0)]
     solved = L["mpc_solved"] > 0
+    ticks = np.flatnonzero(solved & (L["t"] >= start_time))
+    if len(ticks) > 1:
+        a, b = ticks[:-1], ticks[1:] - 1  # the last tick each plan was followed
+        same = (L["mode"][a] == L["mode"][b]) & (L["mode"][a] != 0)
+        for stance in ("left", "right"):
+            keep = same & (L["mode"][a] == MODE_CODE[stance])
+            if keep.any():
+                rms = np.sqrt(np.mean((L["x"][b[keep]] - L["xdes"][b[keep]]) ** 2, axis=0))
+                out[f"plan_error_velocity_rms_{stance}"] = [float(v) for v in rms[6:9]]
+                out[f"plan_error_omega_rms_{stance}"] = [float(v) for v in rms[9:12]]
     if solved.any():
         st = L["mpc_solve_time"][solved] * 1e3
         out["mpc_solve_ms_median"] = float(np.median(st))

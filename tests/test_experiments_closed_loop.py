@@ -90,3 +90,31 @@ def test_walk_quick(tmp_path):
     assert m["commanded_speed"] == 0.5
     assert m["steps"] >= 1
     assert (tmp_path / "walk.gif").exists()
+
+
+def test_plan_error_is_the_departure_from_the_followed_plan_one_period_after_each_solve():
+    """``tracking_metrics``' ``plan_error_*`` on a synthetic log: the robot drifts from each plan at a known
+    rate per stance; the error is read on the last tick before the next solve; a period spanning the
+    touchdown (stance change) is left out, as is the last solve (no next one)."""
+    from types import SimpleNamespace
+
+    from srbd.closed_loop import tracking_metrics
+
+    n = 40
+    mode = np.where(np.arange(n) < 20, 1.0, -1.0)  # left stance, touchdown at tick 20, right stance
+    solved = np.zeros(n)
+    solved[[0, 4, 8, 12, 16, 18, 22, 24, 28, 32, 36]] = 1.0  # the period 18-21 spans the touchdown
+    x = np.zeros((n, 12))
+    last = 0
+    for k in range(n):
+        last = k if solved[k] else last
+        x[k, 7] = x[k, 9] = (0.1 if mode[k] > 0 else 0.3) * (k - last)  # departure since the last solve
+    log = {"t": np.arange(n) * 0.005, "mode": mode, "mpc_solved": solved, "x": x, "xdes": np.zeros((n, 12)),
+           "xref": np.zeros((n, 12)), "mpc_solve_time": np.full(n, 1e-3), "mpc_ok": np.ones(n)}
+    out = tracking_metrics(SimpleNamespace(log=log), 0.0)
+    left = [0.3, 0.3, 0.3, 0.3, 0.1]  # periods 0-3, 4-7, 8-11, 12-15 and 16-17
+    right = [0.3, 0.9, 0.9, 0.9]  # 22-23, 24-27, 28-31, 32-35
+    for stance, errors in (("left", left), ("right", right)):
+        rms = np.sqrt(np.mean(np.square(errors)))
+        assert out[f"plan_error_velocity_rms_{stance}"] == pytest.approx([0.0, rms, 0.0])
+        assert out[f"plan_error_omega_rms_{stance}"] == pytest.approx([rms, 0.0, 0.0])
