@@ -108,7 +108,8 @@ class StackConfig:
     ``foothold_gate_tries`` further candidates, each > 5 cm from the ones tried, are re-planned in the order
     of their distance, the first within the gate is taken, else the cheapest; a pin beside the stance foot
     or across the CoM's path costs the MPC 100-1000 times its free plan, a plan the robot does not follow;
-    0 = off, the nearest feasible pin),
+    with ``pin_reach_slack`` the first gated pin is also re-planned with the soft reach box, taken if it is
+    the cheapest; 0 = off, the nearest feasible pin),
     ``foothold_region`` (m, perception with ``foothold_footprint`` > 0: > 0 gives the MPC, instead of one
     pinned safe point, a box of safe foot centres (``perception.regions``) of at most this half-size about
     the nearest safe cell, inside which it optimizes the foothold; 0 = the pinned point),
@@ -754,12 +755,18 @@ class MpcModule:
         return self.solution is None or switched or tick % self.config.mpc_period_ticks == 0
 
     def update(self, t: float, x, stance: str, phase: float, stance_foot, reference_xy, residuals,
-               ground_height, footholds, previous_ground=None, foothold_regions=None, velocity=None):
+               ground_height, footholds, previous_ground=None, foothold_regions=None, velocity=None,
+               soft: bool = False):
+        """One solve (the soft-box QP straight away with ``soft``, if there is one); the plan followed."""
         if velocity is None:
             velocity = (self.config.speed, self.config.lateral_speed)
         args = dict(phase=phase, stance=stance, stance_foot=stance_foot, velocity=velocity,
                     residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
                     footholds=footholds, previous_ground=previous_ground, foothold_regions=foothold_regions)
+        if soft and self.soft_mpc is not None:
+            sol = self.soft_mpc.solve(x, **args)
+            self.soft_solves += 1
+            return self._followed(t, sol)
         sol = self.mpc.solve(x, **args)
         # only a certified-infeasible pin (or free solve, with reach_slack_free): a max-iteration stop is not
         # evidence that the box cannot be met.
@@ -770,6 +777,9 @@ class MpcModule:
             self.soft_solves += 1
             if soft.ok:
                 sol = soft
+        return self._followed(t, sol)
+
+    def _followed(self, t: float, sol):
         self.solution = sol
         self.t_solve = t
         self.solves += 1
@@ -849,6 +859,7 @@ class ControllerStack:
         self.safe_swing_stances = 0  # stances in which the swing foot went to a foothold the plan did not
         self.gated_pins = 0  # pinned re-plans foothold_cost_gate found too costly
         self.gated_pins_replaced = 0  # ... and replaced by another candidate's re-plan
+        self.gated_pins_soft = 0  # ... re-planned with the soft reach box (with pin_reach_slack)
         if sim is not None:
             q, v = sim.state()
             self.osc.set_nominal(q)
@@ -1071,11 +1082,12 @@ class ControllerStack:
             reference = self._mpc_reference(t, obs.x)
             velocity = (cfg.speed, cfg.lateral_speed + self.lane_velocity + self._return_velocity(t, obs.x))
 
-            def replan(footholds=None, regions=None):
-                """One MPC solve of this step, with the given foothold pins or boxes."""
+            def replan(footholds=None, regions=None, soft=False):
+                """One MPC solve of this step, with the given foothold pins or boxes (``soft``: with the
+                soft reach box of ``pin_reach_slack``)."""
                 return self.mpc.update(t, obs.x, mode, phase, stance_foot, reference, residuals, ground,
                                        footholds, self._liftoff_ground, foothold_regions=regions,
-                                       velocity=velocity)
+                                       velocity=velocity, soft=soft)
 
             sol = replan()
             if self.perception.enabled and sol.ok:
@@ -1297,8 +1309,14 @@ class ControllerStack:
             elif len(tried) > cfg.foothold_retries:
                 break
         if gated:  # none within the gate: the cheapest feasible one (re-planned unless it was the last)
-            k = min(gated)[1]
-            if k != len(tried) - 1 or not replanned.ok:
+            cost, k = min(gated)
+            if self.mpc.soft_mpc is not None:  # or the first one, with the soft box, if that is cheaper
+                soft = replan(tried[gated[0][1]][None, :], soft=True)
+                self.gated_pins_soft += 1
+                if soft.ok and soft.cost < cost:
+                    self._safe_swing_target = None
+                    return
+            if k != len(tried) - 1 or not replanned.ok or self.mpc.soft_mpc is not None:
                 replan(tried[k][None, :])
             self._safe_swing_target = None
             self.gated_pins_replaced += int(k != gated[0][1])

@@ -361,6 +361,21 @@ def test_foothold_cost_gate_passes_over_a_pin_far_costlier_than_the_free_plan():
     with pytest.raises(ValueError, match="foothold_cost_gate"):
         StackConfig(foothold_cost_gate=0.5)
 
+    # with pin_reach_slack: the first gated pin re-planned with the soft box, kept if the cheapest
+    for soft_cost, last in ((150.0, ("soft", 0)), (900.0, ("hard", 2))):
+        soft_calls = []
+
+        def replan(footholds=None, regions=None, soft=False, soft_cost=soft_cost, soft_calls=soft_calls):
+            k = int(np.argmin(np.linalg.norm(cands[:, :2] - footholds[0, :2], axis=1)))
+            soft_calls.append(("soft" if soft else "hard", k))
+            return SimpleNamespace(ok=True, cost=soft_cost if soft else {0: 2000.0, 2: 500.0}.get(k, 800.0))
+
+        stack = ControllerStack(StackConfig(foothold_footprint=0.12, foothold_cost_gate=5.0,
+                                            pin_reach_slack=1e4))
+        stack.perception.footprint_candidates = lambda *a, **k: cands
+        stack._perceive_foothold(replan, "left", stance, free, 0.0)
+        assert soft_calls[-1] == last and ("soft", 0) in soft_calls and stack.gated_pins_soft == 1
+
 
 @pytest.mark.slow
 def test_step_timing_advance_in_closed_loop_plans_to_the_advanced_touchdown():

@@ -200,6 +200,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "touchdown_advance_s": round(stack.touchdown_advance_s, 4),
         "safe_swing_stances": stack.safe_swing_stances,
         "gated_pins": stack.gated_pins, "gated_pins_replaced": stack.gated_pins_replaced,
+        "gated_pins_soft": stack.gated_pins_soft,
         **tracking_metrics(result, t_start),
         "mpc_solves": result.mpc_solves, "mpc_failures": result.mpc_failures,
         "timing_share": summary["timing_share"], "timing_s": summary["timing_s"],
