@@ -756,14 +756,15 @@ class MpcModule:
 
     def update(self, t: float, x, stance: str, phase: float, stance_foot, reference_xy, residuals,
                ground_height, footholds, previous_ground=None, foothold_regions=None, velocity=None,
-               soft: bool = False):
-        """One solve (the soft-box QP straight away with ``soft``, if there is one); the plan followed."""
+               soft_box: bool = False):
+        """One solve (straight away on the soft-box QP with ``soft_box``, if there is one), kept as the plan
+        followed."""
         if velocity is None:
             velocity = (self.config.speed, self.config.lateral_speed)
         args = dict(phase=phase, stance=stance, stance_foot=stance_foot, velocity=velocity,
                     residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
                     footholds=footholds, previous_ground=previous_ground, foothold_regions=foothold_regions)
-        if soft and self.soft_mpc is not None:
+        if soft_box and self.soft_mpc is not None:
             sol = self.soft_mpc.solve(x, **args)
             self.soft_solves += 1
             return self._followed(t, sol)
@@ -1082,12 +1083,12 @@ class ControllerStack:
             reference = self._mpc_reference(t, obs.x)
             velocity = (cfg.speed, cfg.lateral_speed + self.lane_velocity + self._return_velocity(t, obs.x))
 
-            def replan(footholds=None, regions=None, soft=False):
-                """One MPC solve of this step, with the given foothold pins or boxes (``soft``: with the
-                soft reach box of ``pin_reach_slack``)."""
+            def replan(footholds=None, regions=None, soft_box=False):
+                """One MPC solve of this step, with the given foothold pins or boxes (``soft_box``: with
+                the soft reach box of ``pin_reach_slack``)."""
                 return self.mpc.update(t, obs.x, mode, phase, stance_foot, reference, residuals, ground,
                                        footholds, self._liftoff_ground, foothold_regions=regions,
-                                       velocity=velocity, soft=soft)
+                                       velocity=velocity, soft_box=soft_box)
 
             sol = replan()
             if self.perception.enabled and sol.ok:
@@ -1311,7 +1312,7 @@ class ControllerStack:
         if gated:  # none within the gate: the cheapest feasible one (re-planned unless it was the last)
             cost, k = min(gated)
             if self.mpc.soft_mpc is not None:  # or the first one, with the soft box, if that is cheaper
-                soft = replan(tried[gated[0][1]][None, :], soft=True)
+                soft = replan(tried[gated[0][1]][None, :], soft_box=True)
                 self.gated_pins_soft += 1
                 if soft.ok and soft.cost < cost:
                     self._safe_swing_target = None

@@ -365,10 +365,11 @@ def test_foothold_cost_gate_passes_over_a_pin_far_costlier_than_the_free_plan():
     for soft_cost, last in ((150.0, ("soft", 0)), (900.0, ("hard", 2))):
         soft_calls = []
 
-        def replan(footholds=None, regions=None, soft=False, soft_cost=soft_cost, soft_calls=soft_calls):
+        def replan(footholds=None, regions=None, soft_box=False, soft_cost=soft_cost, soft_calls=soft_calls):
             k = int(np.argmin(np.linalg.norm(cands[:, :2] - footholds[0, :2], axis=1)))
-            soft_calls.append(("soft" if soft else "hard", k))
-            return SimpleNamespace(ok=True, cost=soft_cost if soft else {0: 2000.0, 2: 500.0}.get(k, 800.0))
+            soft_calls.append(("soft" if soft_box else "hard", k))
+            cost = soft_cost if soft_box else {0: 2000.0, 2: 500.0}.get(k, 800.0)
+            return SimpleNamespace(ok=True, cost=cost)
 
         stack = ControllerStack(StackConfig(foothold_footprint=0.12, foothold_cost_gate=5.0,
                                             pin_reach_slack=1e4))
