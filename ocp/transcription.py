@@ -171,13 +171,13 @@ class CollocationQp:
         mu = float(config.mu)
         fz_lo, fz_hi = config.fz_min / weight, config.fz_max / weight
         tau_hi = np.array(config.tau_max) / (weight * config.moment_scale)
+        cop_ratio = config.cop_limit / config.moment_scale
         for t in range(T):
             u = u_of(t)
             nonneg_rows += [u[2] - fz_lo, fz_hi - u[2]]
             nonneg_rows += [tau_hi[0] - u[3], tau_hi[0] + u[3], tau_hi[1] - u[4], tau_hi[1] + u[4]]
             if config.cop_limit > 0:  # |τ_y| ≤ c f_z, in scaled units (c / l) u_fz ∓ u_τy ≥ 0
-                ratio = config.cop_limit / config.moment_scale
-                nonneg_rows += [ratio * u[2] - u[3], ratio * u[2] + u[3]]
+                nonneg_rows += [cop_ratio * u[2] - u[3], cop_ratio * u[2] + u[3]]
             if config.cone == "pyramid":
                 mp = mu / np.sqrt(2.0)
                 nonneg_rows += [mp * u[2] - u[0], mp * u[2] + u[0], mp * u[2] - u[1], mp * u[2] + u[1]]
