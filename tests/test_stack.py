@@ -324,26 +324,29 @@ def test_foothold_cost_gate_passes_over_a_pin_far_costlier_than_the_free_plan():
     distance, the first within the gate, else the cheapest feasible one, re-planned last."""
     from types import SimpleNamespace
 
-    calls = []
+    calls, kinds = [], []  # candidate index and "hard"/"soft" of each re-plan
     cands = np.array([[0.43, -0.05, 0.0], [0.45, -0.06, 0.0], [0.55, -0.20, 0.0], [0.30, -0.25, 0.0],
                       [0.60, -0.30, 0.0]])  # by distance; the second is within 5 cm of the first
 
-    def replan_costing(costs):  # costs: candidate index -> cost (None = infeasible)
-        def replan(footholds=None, regions=None):
-            calls.append(footholds[0].copy())
+    def replan_costing(costs, soft_cost=None):  # costs: candidate index -> cost (None = infeasible)
+        def replan(footholds=None, regions=None, soft_box=False):
             k = int(np.argmin(np.linalg.norm(cands[:, :2] - footholds[0, :2], axis=1)))
-            return SimpleNamespace(ok=costs[k] is not None, cost=costs[k])
+            calls.append(k)
+            kinds.append("soft" if soft_box else "hard")
+            cost = soft_cost if soft_box else costs[k]
+            return SimpleNamespace(ok=cost is not None, cost=cost)
         return replan
 
     free = SimpleNamespace(swing_target=np.array([0.40, -0.12, 0.0]), cost=20.0)  # own foothold in a hole
     stance = np.array([0.2, 0.1, 0.0])
 
-    def run(costs, **changes):
+    def run(costs, soft_cost=None, **changes):
         calls.clear()
+        kinds.clear()
         stack = ControllerStack(StackConfig(foothold_footprint=0.12, **changes))
         stack.perception.footprint_candidates = lambda *a, **k: cands
-        stack._perceive_foothold(replan_costing(costs), "left", stance, free, 0.0)
-        return [int(np.argmin(np.linalg.norm(cands - c, axis=1))) for c in calls], stack
+        stack._perceive_foothold(replan_costing(costs, soft_cost), "left", stance, free, 0.0)
+        return list(calls), stack
 
     costly = {0: 2000.0, 1: 2000.0, 2: 60.0, 3: 30.0, 4: 40.0}
     order, stack = run(costly)
@@ -363,19 +366,10 @@ def test_foothold_cost_gate_passes_over_a_pin_far_costlier_than_the_free_plan():
 
     # with pin_reach_slack: the first gated pin re-planned with the soft box, kept if the cheapest
     for soft_cost, last in ((150.0, ("soft", 0)), (900.0, ("hard", 2))):
-        soft_calls = []
-
-        def replan(footholds=None, regions=None, soft_box=False, soft_cost=soft_cost, soft_calls=soft_calls):
-            k = int(np.argmin(np.linalg.norm(cands[:, :2] - footholds[0, :2], axis=1)))
-            soft_calls.append(("soft" if soft_box else "hard", k))
-            cost = soft_cost if soft_box else {0: 2000.0, 2: 500.0}.get(k, 800.0)
-            return SimpleNamespace(ok=True, cost=cost)
-
-        stack = ControllerStack(StackConfig(foothold_footprint=0.12, foothold_cost_gate=5.0,
-                                            pin_reach_slack=1e4))
-        stack.perception.footprint_candidates = lambda *a, **k: cands
-        stack._perceive_foothold(replan, "left", stance, free, 0.0)
-        assert soft_calls[-1] == last and ("soft", 0) in soft_calls and stack.gated_pins_soft == 1
+        order, stack = run({0: 2000.0, 1: 800.0, 2: 500.0, 3: 800.0, 4: 800.0}, soft_cost,
+                           foothold_cost_gate=5.0, pin_reach_slack=1e4)
+        steps = list(zip(kinds, order))
+        assert steps[-1] == last and ("soft", 0) in steps and stack.gated_pins_soft == 1
 
 
 @pytest.mark.slow
