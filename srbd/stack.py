@@ -133,6 +133,16 @@ class StackConfig:
     clearer than the current one by ``lane_switch_margin`` m, except towards 0), at most ``lane_rate`` m/s
     sideways (a one-dimensional path
     planner round the holes: one-step foothold repair cannot clear a hole that blocks a foot's line),
+    ``lane_planner`` (with ``lane_offsets``): ``"offsets"`` (the above, lanes fixed round the reference
+    path) or ``"path"``: the lateral path from the measured CoM y over ``lane_lookahead`` m ahead, by
+    dynamic programming over 0.1 m slices and the map's cells across (within ``lane_walkway`` m of the
+    reference path), sideways at most ``lane_rate`` m/s at the commanded speed; each slice costs
+    ``lane_center_weight`` per m off the reference path per m, plus ``lane_block_cost`` where an obstacle
+    lies within ``lane_clearance`` of either foot line; the path's y ``lane_preview`` m ahead becomes the
+    lane target, and the reference is first brought to within ``lateral_error_limit`` of the CoM. The
+    fixed lanes are placed round the reference path, so once the CoM has drifted from it (by more than
+    0.2 m for a fifth of the time on potholes) they check foot lines the robot is not walking on,
+    and a lane change checks only the lane, not the ground crossed on the way,
     ``lateral_error_limit`` (m; None = off): the MPC's reference CoM y is clipped to within this of the
     measured CoM y (a carrot: a lane change or a drift asks for at most this much sideways correction
     at once; the lagging CoM otherwise built up a 0.5 m error that the MPC then corrected with a fall),
@@ -220,6 +230,11 @@ class StackConfig:
     lane_clearance: float = 0.06
     lane_switch_margin: float = 0.05
     lane_obstacles: str = "not_steppable"
+    lane_planner: str = "offsets"
+    lane_center_weight: float = 1.0
+    lane_block_cost: float = 100.0
+    lane_preview: float = 0.5
+    lane_walkway: float = 0.9
     lateral_error_limit: float | None = None
     lateral_return_speed: float = 0.0
     pin_reach_slack: float = 0.0
@@ -315,6 +330,13 @@ class StackConfig:
         if self.lane_obstacles not in ("not_steppable", "hazard"):
             raise ValueError("lane_obstacles must be 'not_steppable' or 'hazard', got "
                              f"{self.lane_obstacles!r}")
+        if self.lane_planner not in ("offsets", "path"):
+            raise ValueError(f"lane_planner must be 'offsets' or 'path', got {self.lane_planner!r}")
+        for name in ("lane_center_weight", "lane_block_cost", "lane_preview"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not (np.isfinite(self.lane_walkway) and self.lane_walkway > 0):
+            raise ValueError(f"lane_walkway must be > 0 m, got {self.lane_walkway}")
         if not (np.isfinite(self.lane_switch_margin) and self.lane_switch_margin >= 0.05):
             raise ValueError(f"lane_switch_margin must be >= 0.05 m (the tie tolerance), got "
                              f"{self.lane_switch_margin}")
@@ -850,6 +872,8 @@ class ControllerStack:
         self.lane_velocity = 0.0  # m/s: the reference path's sideways speed while it changes lane
         self._lane_time = None
         self.lane_changes = 0
+        self._lane_counted = 0.0
+        self.lane_path = None  # lane_planner="path": the last planned (x, y) of the path (n, 2), m
         self.footstep_plan = None  # the last perception.footsteps.FootstepPlan
         self._footstep_previous = None  # (lift-off time, first foothold xy) of the last plan
         self.footstep_unsafe = 0  # plans whose pinned footholds were not all on seen safe cells
@@ -915,15 +939,11 @@ class ControllerStack:
         pmap = self.perception.planner.map if self.perception.planner is not None else None
         if not cfg.lane_offsets or pmap is None or self.home is None:
             return self.lane_target
+        if cfg.lane_planner == "path":
+            return self._plan_lane_path(t, com_xy, pmap)
         hm = pmap.height_map
         X, Y = hm.centers()
-        if cfg.lane_obstacles == "hazard":
-            # the terrain's own obstacles: ~steppable's foot-disc erosion also marks the map's edge, a ring
-            # 6 cm wide at |y - y_com| = 0.55 m, so every lane beyond ±0.3 m looks blocked just behind the
-            # CoM and the choice can flip back to a blocked lane (potholes seed 0)
-            blocked = self.perception.planner.hazard()
-        else:
-            blocked = hm.known & ~pmap.steppable
+        blocked = self._lane_obstacles(pmap)
         ahead = (X >= com_xy[0] - 0.1) & (X <= com_xy[0] + cfg.lane_lookahead)
         half = 0.5 * abs(float(self.params.feet[0, 1] - self.params.feet[1, 1]))
         base_y = self.home[1] + cfg.lateral_speed * max(t - cfg.start_time, 0.0)
@@ -952,6 +972,85 @@ class ControllerStack:
         if d != self.lane_target:
             self.lane_changes += 1
         self.lane_target = float(d)
+        return self.lane_target
+
+    def _lane_obstacles(self, pmap):
+        """(ny, nx) bool: the cells ``lane_obstacles`` names, of the map snapshot ``pmap``."""
+        if self.config.lane_obstacles == "hazard":
+            # the terrain's own obstacles: ~steppable's foot-disc erosion also marks the map's edge, a ring
+            # 6 cm wide at |y - y_com| = 0.55 m, so every lane beyond ±0.3 m looks blocked just behind the
+            # CoM and the choice can flip back to a blocked lane (potholes seed 0)
+            return self.perception.planner.hazard()
+        return pmap.height_map.known & ~pmap.steppable
+
+    def _plan_lane_path(self, t: float, com_xy, pmap) -> float:
+        """``lane_planner="path"``: the cheapest lateral path from the CoM's y over the slices ahead (see
+        ``StackConfig``); stores it in ``lane_path`` and returns the lane target (m, from the reference
+        path)."""
+        cfg = self.config
+        hm = pmap.height_map
+        X, Y = hm.centers()
+        blocked = self._lane_obstacles(pmap)
+        half = 0.5 * abs(float(self.params.feet[0, 1] - self.params.feet[1, 1]))
+        path_y = float(self.home[1] + cfg.lateral_speed * max(t - cfg.start_time, 0.0))
+        dx, dy = 0.1, hm.cell_size
+        n = max(int(np.ceil(cfg.lane_lookahead / dx - 1e-9)), 1)
+        J = int(round(cfg.lane_walkway / dy))
+        ys = path_y + dy * np.arange(-J, J + 1)
+        # hit[k, j]: an obstacle cell overlapping slice k (com_x + k dx ± dx/2) within the clearance of a
+        # foot line of a CoM at ys[j]; slice 0 is where the feet already are. A cell on a slice boundary
+        # counts in both.
+        hit = np.zeros((n + 1, ys.size), dtype=bool)
+        bx, by = X[blocked] - com_xy[0], Y[blocked]
+        near = np.zeros((by.size, ys.size), dtype=bool)
+        for side in (1.0, -1.0):
+            near |= np.abs(by[:, None] - (ys[None, :] + side * half)) <= cfg.lane_clearance
+        for edge in (-0.5, 0.5):
+            k_of = np.floor((bx + edge * (dy - 1e-6)) / dx + 0.5).astype(int)
+            keep = (k_of >= 1) & (k_of <= n)
+            np.logical_or.at(hit, k_of[keep], near[keep])
+        if cfg.lane_obstacles == "hazard":  # a foot line off the map is not seen, so not clear
+            y_lo, y_hi = float(Y.min()), float(Y.max())
+            hit[1:, (ys - half - cfg.lane_clearance < y_lo) | (ys + half + cfg.lane_clearance > y_hi)] = True
+        node = dx * cfg.lane_center_weight * np.abs(ys - path_y)[None, :] + cfg.lane_block_cost * hit
+        shift = int(np.floor(cfg.lane_rate * dx / max(cfg.speed, 1e-3) / dy + 1e-9))
+        shift = min(shift, ys.size - 1)
+        j0 = int(np.argmin(np.abs(ys - float(com_xy[1]))))
+        value = np.full(ys.size, np.inf)
+        value[j0] = 0.0
+        parent = np.zeros((n + 1, ys.size), dtype=int)
+        idx = np.arange(ys.size)
+        for k in range(1, n + 1):
+            best = np.full(ys.size, np.inf)
+            arg = idx.copy()
+            for s in range(-shift, shift + 1):  # from j - s to j; ties keep the straighter move
+                src = idx - s
+                ok = (src >= 0) & (src < ys.size)
+                cand = np.full(ys.size, np.inf)
+                cand[ok] = value[src[ok]]
+                better = cand < best - 1e-12
+                best = np.where(better, cand, best)
+                arg = np.where(better, src, arg)
+            value = best + node[k]
+            parent[k] = arg
+        j = int(np.argmin(value))
+        route = [j]
+        for k in range(n, 0, -1):
+            j = int(parent[k, j])
+            route.append(j)
+        route = np.array(route[::-1])
+        self.lane_path = np.column_stack([com_xy[0] + dx * np.arange(n + 1), ys[route]])
+        k_preview = min(int(round(cfg.lane_preview / dx)), n)
+        target = float(ys[route[k_preview]] - path_y)
+        self._advance_lane(t)
+        if cfg.lateral_error_limit is not None:  # the path starts at the CoM: so does its reference
+            rel = float(com_xy[1]) - path_y
+            self.lane_offset = float(np.clip(self.lane_offset, rel - cfg.lateral_error_limit,
+                                             rel + cfg.lateral_error_limit))
+        if abs(target - self._lane_counted) >= 0.05:  # counted as a lane change: a move of 5 cm or more
+            self.lane_changes += 1
+            self._lane_counted = target
+        self.lane_target = target
         return self.lane_target
 
     def reference_state(self, t: float) -> np.ndarray:

@@ -304,3 +304,85 @@ def test_inward_weight_moves_the_foot_out_of_a_hole_away_from_the_stance_foot(we
         assert fh[1] < -0.225  # beyond the hole, on the swing foot's own side
     with pytest.raises(ValueError, match="foothold_inward_weight"):
         StackConfig(foothold_inward_weight=0.5)
+
+
+def _path_graph_cost(stack, pmap, com_xy, t):
+    """The cheapest lateral path's cost by Dijkstra over the same slices and costs (scipy), built from the
+    map's cells by brute force: an independent check of ``lane_planner="path"``'s dynamic programme."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    cfg = stack.config
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    blocked = hm.known & ~pmap.steppable
+    half = 0.5 * abs(stack.params.feet[0, 1] - stack.params.feet[1, 1])
+    dx, dy = 0.1, hm.cell_size
+    n = int(np.ceil(cfg.lane_lookahead / dx - 1e-9))
+    ys = dy * np.arange(-round(cfg.lane_walkway / dy), round(cfg.lane_walkway / dy) + 1)
+    max_move = cfg.lane_rate * dx / cfg.speed + 1e-9
+    m = ys.size
+
+    def node_cost(k, y):
+        in_slice = blocked & (np.abs(X - (com_xy[0] + k * dx)) < (dx + dy) / 2 - 1e-6)  # cell overlaps slice
+        near = (np.abs(Y - (y + half)) <= cfg.lane_clearance) | (np.abs(Y - (y - half)) <= cfg.lane_clearance)
+        return dx * cfg.lane_center_weight * abs(y) + cfg.lane_block_cost * bool((in_slice & near).any())
+
+    rows, cols, vals = [], [], []
+    for k in range(n):
+        costs = [node_cost(k + 1, y) for y in ys]
+        for i, yi in enumerate(ys):
+            for j, yj in enumerate(ys):
+                if abs(yj - yi) <= max_move:
+                    rows.append(k * m + i)
+                    cols.append((k + 1) * m + j)
+                    vals.append(costs[j] + 1e-9)  # (a zero weight would read as no edge)
+    graph = coo_matrix((vals, (rows, cols)), shape=((n + 1) * m, (n + 1) * m)).tocsr()
+    start = int(np.argmin(np.abs(ys - com_xy[1])))
+    dist = dijkstra(graph, indices=start)
+    return float(dist[n * m:].min()), ys
+
+
+@pytest.mark.parametrize("com_y", [0.0, 0.3])
+def test_lane_path_goes_round_the_hole_and_is_the_cheapest(com_y):
+    """``lane_planner="path"``: from the measured CoM y the lateral path keeps both foot lines clear of the
+    hole (brute force over the map's cells), moves at most ``lane_rate`` m/s sideways at the commanded
+    speed, costs what Dijkstra finds over the same graph, and its y ``lane_preview`` m ahead is the target;
+    the reference is brought to within ``lateral_error_limit`` of the CoM first. From y = 0.3 m the hole
+    (y 0 to 0.25 m, 0.8 m ahead) is passed on the left: the right is too far to reach."""
+    from srbd.stack import ControllerStack
+
+    cfg = StackConfig(perception=True, speed=0.5, lane_offsets=(0.0,), lane_planner="path", lane_rate=0.2,
+                      lateral_error_limit=0.1)
+    stack = ControllerStack(cfg)
+    stack.home = np.array([0.0, 0.0])
+    planner = stack.perception.planner
+    pmap = planner.assume_flat((0.5, com_y), 0.0, radius=2.0)  # the map centred on the robot, as it walks
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    hole = (np.abs(X - 0.9) < 0.125) & (np.abs(Y - 0.12) < 0.125)
+    pmap = planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+    com = np.array([0.0, com_y])
+    t0 = cfg.start_time
+    target = stack.choose_lane(t0, com)
+    path = stack.lane_path
+    half = 0.5 * abs(stack.params.feet[0, 1] - stack.params.feet[1, 1])
+    blocked = hm.known & ~pmap.steppable
+    assert blocked[hole].any() and path[0, 1] == pytest.approx(com_y)
+    assert np.all(np.abs(np.diff(path[:, 1])) <= cfg.lane_rate * 0.1 / cfg.speed + 1e-9)
+    for x, y in path[1:]:
+        in_slice = blocked & (np.abs(X - x) < (0.1 + hm.cell_size) / 2 - 1e-6)
+        clearance = cfg.lane_clearance
+        lines = (np.abs(Y - (y + half)) <= clearance) | (np.abs(Y - (y - half)) <= clearance)
+        assert not (in_slice & lines).any(), (x, y)
+    passing = path[np.abs(path[:, 0] - 0.9) < 0.13, 1]
+    assert (passing > 0.3).all() if com_y > 0 else (passing < -0.1).all()
+    cost, _ = _path_graph_cost(stack, pmap, com, t0)
+    dp_cost = sum(0.1 * cfg.lane_center_weight * abs(y) for y in path[1:, 1])
+    assert dp_cost == pytest.approx(cost, abs=1e-6)
+    assert target == pytest.approx(path[5, 1])  # lane_preview 0.5 m: the fifth slice
+    assert abs(stack.lane_offset - com_y) <= cfg.lateral_error_limit + 1e-12
+    with pytest.raises(ValueError, match="lane_planner"):
+        StackConfig(lane_planner="dp")
+    with pytest.raises(ValueError, match="lane_walkway"):
+        StackConfig(lane_walkway=0.0)
