@@ -11,7 +11,8 @@ Per tick (``sim.logging.TickLogger`` chunks under ``log_dir``, interrupt-safe; a
   this one (predict, then add: out of sample);
 * ``u_cmd`` (5) the MPC input commanded, ``xdes`` (12) the MPC plan's state now, ``xref`` (12) the
   reference (desired) state of the MPC cost now, ``swing_target`` (3),
-  ``mpc_solved`` (a solve happened this tick), ``mpc_ok``, ``mpc_solve_time`` (s), ``tau`` (10) applied,
+  ``mpc_solved`` (a solve happened this tick), ``mpc_ok``, ``mpc_solve_time`` (s), ``mpc_cost`` (the followed
+  plan's cost at a successful solve, else 0), ``tau`` (10) applied,
   ``clipped`` (torques clipped by the sim).
 
 Also: the sim's contact events, the FSM's switch events, touchdowns with their targets, fall time and
@@ -69,7 +70,7 @@ LANE_HAZARD = "lane_obstacles=hazard,lane_clearance=0.12,lane_switch_margin=0.2"
 
 FIELDS = ("t", "x", "xdot", "mode", "contact", "sample", "r", "u", "foot", "force", "cop", "pred_nominal",
           "pred_dense", "pred_sparse", "u_cmd", "xdes", "xref", "swing_target", "mpc_solved", "mpc_ok",
-          "mpc_solve_time", "tau", "clipped")
+          "mpc_solve_time", "mpc_cost", "tau", "clipped")
 
 
 @dataclass
@@ -206,6 +207,7 @@ def run_closed_loop(stack: ControllerStack, sim, duration: float, log_dir: Path 
                 "mpc_solved": float(stack.mpc.solved_now and mode != "double"),
                 "mpc_ok": float(sol.ok) if sol is not None else 0.0,
                 "mpc_solve_time": sol.solve_time if (sol is not None and stack.mpc.solved_now) else 0.0,
+                "mpc_cost": float(sol.cost) if (sol is not None and stack.mpc.solved_now and sol.ok) else 0.0,
                 "tau": sim.applied_torques, "clipped": float(sim.last_clipped.any()),
             }
             stack.mpc.solved_now = False
@@ -303,7 +305,9 @@ def tracking_metrics(result: ClosedLoopResult, start_time: float) -> dict:
     cost: CoM position (reference path, height), pelvis roll/pitch/yaw (level), CoM velocity (the command);
     the departure from the followed plan one MPC period after each solve in single stance (``plan_error_*``:
     measured minus planned CoM velocity (m/s) and angular velocity (rad/s), RMS over the solves, split by
-    stance; a plan the robot does not follow shows here); plus MPC solve-time statistics (ms)."""
+    stance; a plan the robot does not follow shows here); ``mpc_switch_cost_ratio_median`` / ``_over_5``:
+    the first solve's cost after each stance switch over the next solve's, median and share above 5 (needs
+    ``mpc_cost`` in the log); plus MPC solve-time statistics (ms)."""
     L = result.log
     if len(L["t"]) == 0:
         return {}
@@ -327,6 +331,17 @@ def tracking_metrics(result: ClosedLoopResult, start_time: float) -> dict:
                 rms = np.sqrt(np.mean((L["x"][b[keep]] - L["xdes"][b[keep]]) ** 2, axis=0))
                 out[f"plan_error_velocity_rms_{stance}"] = [float(v) for v in rms[6:9]]
                 out[f"plan_error_omega_rms_{stance}"] = [float(v) for v in rms[9:12]]
+        if "mpc_cost" in L:
+            # the first solve of each stance against the next one: a first plan far costlier than the
+            # stance's own (e.g. fed an extrapolated residual, ``offset_at_switch``) is followed for a period
+            ok = L["mpc_ok"][ticks] > 0
+            first = (L["mode"][ticks[1:-1]] != L["mode"][ticks[:-2]]) & (L["mode"][ticks[1:-1]] != 0)
+            first &= (L["mode"][ticks[2:]] == L["mode"][ticks[1:-1]]) & ok[1:-1] & ok[2:]
+            cost = L["mpc_cost"][ticks]
+            if first.any() and np.all(cost[2:][first] > 0):
+                ratio = cost[1:-1][first] / cost[2:][first]
+                out["mpc_switch_cost_ratio_median"] = float(np.median(ratio))
+                out["mpc_switch_cost_ratio_over_5"] = float(np.mean(ratio > 5.0))
     if solved.any():
         st = L["mpc_solve_time"][solved] * 1e3
         out["mpc_solve_ms_median"] = float(np.median(st))

@@ -92,6 +92,33 @@ def test_walk_quick(tmp_path):
     assert (tmp_path / "walk.gif").exists()
 
 
+def test_switch_cost_ratio_compares_each_stances_first_solve_with_its_next():
+    """``mpc_switch_cost_ratio_*`` on a synthetic log: three stances whose first solves cost 40, 5 and 60
+    against 5 in the rest of each stance; the first stance after the take-over has no earlier solve to
+    switch from, a failed next solve drops its stance, and a log without costs gives no ratio."""
+    from types import SimpleNamespace
+
+    from srbd.closed_loop import tracking_metrics
+
+    n = 48
+    mode = np.repeat([1.0, -1.0, 1.0, -1.0], 12)
+    solved = np.zeros(n)
+    solved[::3] = 1.0  # solves at each stance's ticks 0, 3, 6, 9
+    cost = np.where(solved > 0, 5.0, 0.0)
+    cost[[12, 24, 36]] = (40.0, 5.0, 60.0)
+    ok = np.ones(n)
+    ok[39] = 0.0  # the last stance's second solve failed
+    cost[39] = 0.0
+    log = {"t": np.arange(n) * 0.005, "mode": mode, "mpc_solved": solved, "x": np.zeros((n, 12)),
+           "xdes": np.zeros((n, 12)), "xref": np.zeros((n, 12)), "mpc_solve_time": np.full(n, 1e-3),
+           "mpc_ok": ok, "mpc_cost": cost}
+    out = tracking_metrics(SimpleNamespace(log=log), 0.0)
+    assert out["mpc_switch_cost_ratio_median"] == pytest.approx(np.median([8.0, 1.0]))
+    assert out["mpc_switch_cost_ratio_over_5"] == pytest.approx(0.5)
+    del log["mpc_cost"]
+    assert "mpc_switch_cost_ratio_median" not in tracking_metrics(SimpleNamespace(log=log), 0.0)
+
+
 def test_plan_error_is_the_departure_from_the_followed_plan_one_period_after_each_solve():
     """``tracking_metrics``' ``plan_error_*`` on a synthetic log: the robot drifts from each plan at a known
     rate per stance; the error is read on the last tick before the next solve; a period spanning the
