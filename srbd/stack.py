@@ -141,7 +141,7 @@ class StackConfig:
     lies within ``lane_clearance`` of either foot line; the path's y ``lane_preview`` m ahead becomes the
     lane target, and the reference is first brought to within ``lateral_error_limit`` of the CoM. The
     fixed lanes are placed round the reference path, so once the CoM has drifted from it (by more than
-    0.2 m for a fifth of the time on potholes) they check foot lines the robot is not walking on,
+    0.2 m for a median 30 % of a walking run on potholes) they check foot lines the robot is not on,
     and a lane change checks only the lane, not the ground crossed on the way,
     ``lateral_error_limit`` (m; None = off): the MPC's reference CoM y is clipped to within this of the
     measured CoM y (a carrot: a lane change or a drift asks for at most this much sideways correction
@@ -1023,7 +1023,7 @@ class ControllerStack:
         for k in range(1, n + 1):
             best = np.full(ys.size, np.inf)
             arg = idx.copy()
-            for s in range(-shift, shift + 1):  # from j - s to j; ties keep the straighter move
+            for s in range(-shift, shift + 1):  # from j - s to j; a tie keeps the source tried first (+y)
                 src = idx - s
                 ok = (src >= 0) & (src < ys.size)
                 cand = np.full(ys.size, np.inf)
