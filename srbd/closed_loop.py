@@ -336,9 +336,9 @@ def tracking_metrics(result: ClosedLoopResult, start_time: float) -> dict:
             # stance's own (e.g. fed an extrapolated residual, ``offset_at_switch``) is followed for a period
             ok = L["mpc_ok"][ticks] > 0
             first = (L["mode"][ticks[1:-1]] != L["mode"][ticks[:-2]]) & (L["mode"][ticks[1:-1]] != 0)
-            first &= (L["mode"][ticks[2:]] == L["mode"][ticks[1:-1]]) & ok[1:-1] & ok[2:]
             cost = L["mpc_cost"][ticks]
-            if first.any() and np.all(cost[2:][first] > 0):
+            first &= (L["mode"][ticks[2:]] == L["mode"][ticks[1:-1]]) & ok[1:-1] & ok[2:] & (cost[2:] > 0)
+            if first.any():
                 ratio = cost[1:-1][first] / cost[2:][first]
                 out["mpc_switch_cost_ratio_median"] = float(np.median(ratio))
                 out["mpc_switch_cost_ratio_over_5"] = float(np.mean(ratio > 5.0))

@@ -306,7 +306,15 @@ def test_inward_weight_moves_the_foot_out_of_a_hole_away_from_the_stance_foot(we
         StackConfig(foothold_inward_weight=0.5)
 
 
-def _path_graph_cost(stack, pmap, com_xy, t):
+def _foot_lines_blocked(blocked, X, Y, x, y, half, clearance, dx, cell):
+    """An obstacle cell overlapping the slice at ``x`` (± dx/2) within ``clearance`` of either foot line of
+    a CoM at ``y`` (brute force over the map's cells)."""
+    in_slice = blocked & (np.abs(X - x) < (dx + cell) / 2 - 1e-6)
+    lines = (np.abs(Y - (y + half)) <= clearance) | (np.abs(Y - (y - half)) <= clearance)
+    return bool((in_slice & lines).any())
+
+
+def _path_graph_cost(stack, pmap, com_xy):
     """The cheapest lateral path's cost by Dijkstra over the same slices and costs (scipy), built from the
     map's cells by brute force: an independent check of ``lane_planner="path"``'s dynamic programme."""
     from scipy.sparse import coo_matrix
@@ -324,9 +332,8 @@ def _path_graph_cost(stack, pmap, com_xy, t):
     m = ys.size
 
     def node_cost(k, y):
-        in_slice = blocked & (np.abs(X - (com_xy[0] + k * dx)) < (dx + dy) / 2 - 1e-6)  # cell overlaps slice
-        near = (np.abs(Y - (y + half)) <= cfg.lane_clearance) | (np.abs(Y - (y - half)) <= cfg.lane_clearance)
-        return dx * cfg.lane_center_weight * abs(y) + cfg.lane_block_cost * bool((in_slice & near).any())
+        hit = _foot_lines_blocked(blocked, X, Y, com_xy[0] + k * dx, y, half, cfg.lane_clearance, dx, dy)
+        return dx * cfg.lane_center_weight * abs(y) + cfg.lane_block_cost * hit
 
     rows, cols, vals = [], [], []
     for k in range(n):
@@ -340,7 +347,7 @@ def _path_graph_cost(stack, pmap, com_xy, t):
     graph = coo_matrix((vals, (rows, cols)), shape=((n + 1) * m, (n + 1) * m)).tocsr()
     start = int(np.argmin(np.abs(ys - com_xy[1])))
     dist = dijkstra(graph, indices=start)
-    return float(dist[n * m:].min()), ys
+    return float(dist[n * m:].min())
 
 
 @pytest.mark.parametrize("com_y", [0.0, 0.3])
@@ -371,13 +378,11 @@ def test_lane_path_goes_round_the_hole_and_is_the_cheapest(com_y):
     assert blocked[hole].any() and path[0, 1] == pytest.approx(com_y)
     assert np.all(np.abs(np.diff(path[:, 1])) <= cfg.lane_rate * 0.1 / cfg.speed + 1e-9)
     for x, y in path[1:]:
-        in_slice = blocked & (np.abs(X - x) < (0.1 + hm.cell_size) / 2 - 1e-6)
-        clearance = cfg.lane_clearance
-        lines = (np.abs(Y - (y + half)) <= clearance) | (np.abs(Y - (y - half)) <= clearance)
-        assert not (in_slice & lines).any(), (x, y)
+        hit = _foot_lines_blocked(blocked, X, Y, x, y, half, cfg.lane_clearance, 0.1, hm.cell_size)
+        assert not hit, (x, y)
     passing = path[np.abs(path[:, 0] - 0.9) < 0.13, 1]
     assert (passing > 0.3).all() if com_y > 0 else (passing < -0.1).all()
-    cost, _ = _path_graph_cost(stack, pmap, com, t0)
+    cost = _path_graph_cost(stack, pmap, com)
     dp_cost = sum(0.1 * cfg.lane_center_weight * abs(y) for y in path[1:, 1])
     assert dp_cost == pytest.approx(cost, abs=1e-6)
     assert target == pytest.approx(path[5, 1])  # lane_preview 0.5 m: the fifth slice
