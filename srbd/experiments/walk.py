@@ -19,7 +19,9 @@ Metrics: ``fell``, ``duration_s``, ``steps``, ``distance_m``, ``mean_speed`` (af
 largest |change| on the way), foothold errors,
 footholds on steppable cells (perception's map when the foot landed)
 and on flat ground (terrain truth), ``touchdown_log`` (per touchdown: t, foot, landed x y z, target x y z,
-steppable, flat), timing shares, real-time factor (wall clock; ``real_time_factor_cpu`` in CPU time).
+steppable, flat), the tracking and plan metrics of ``srbd.closed_loop.tracking_metrics`` (``plan_error_*``,
+``mpc_switch_cost_ratio_*``), timing shares, real-time factor (wall clock; ``real_time_factor_cpu`` in CPU
+time).
 """
 
 from __future__ import annotations
