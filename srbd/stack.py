@@ -831,6 +831,8 @@ class ControllerStack:
         self.config = config
         self.cassie = load_cassie() if cassie is None else cassie
         self.params = SrbdParams.from_cassie(self.cassie)
+        # half the nominal step width (m): each lane's foot lines lie this far either side of it
+        self.lane_half_width = 0.5 * abs(float(self.params.feet[0, 1] - self.params.feet[1, 1]))
         self.model = SrbdModel(self.params)  # the report's nominal model: estimator labels
         self.mpc_model = SrbdModel(self.params, variant=config.model_variant)
         osc_cfg = OscConfig(stance_force=config.stance_force, w_force=config.w_force,
@@ -945,8 +947,8 @@ class ControllerStack:
         X, Y = hm.centers()
         blocked = self._lane_obstacles(pmap)
         ahead = (X >= com_xy[0] - 0.1) & (X <= com_xy[0] + cfg.lane_lookahead)
-        half = 0.5 * abs(float(self.params.feet[0, 1] - self.params.feet[1, 1]))
-        base_y = self.home[1] + cfg.lateral_speed * max(t - cfg.start_time, 0.0)
+        half = self.lane_half_width
+        base_y = self._path_y(t)
         candidates = sorted(cfg.lane_offsets, key=lambda d: abs(d) + abs(d - self.lane_target))
         # how far ahead each lane stays clear (capped at the look-ahead); the clearest wins, ties (within
         # 5 cm) go to the lane nearest to 0 and to the current one
@@ -974,6 +976,10 @@ class ControllerStack:
         self.lane_target = float(d)
         return self.lane_target
 
+    def _path_y(self, t: float) -> float:
+        """The reference path's y (m) at ``t``, before its lane offset."""
+        return float(self.home[1] + self.config.lateral_speed * max(t - self.config.start_time, 0.0))
+
     def _lane_obstacles(self, pmap):
         """(ny, nx) bool: the cells ``lane_obstacles`` names, of the map snapshot ``pmap``."""
         if self.config.lane_obstacles == "hazard":
@@ -991,8 +997,8 @@ class ControllerStack:
         hm = pmap.height_map
         X, Y = hm.centers()
         blocked = self._lane_obstacles(pmap)
-        half = 0.5 * abs(float(self.params.feet[0, 1] - self.params.feet[1, 1]))
-        path_y = float(self.home[1] + cfg.lateral_speed * max(t - cfg.start_time, 0.0))
+        half = self.lane_half_width
+        path_y = self._path_y(t)
         dx, dy = 0.1, hm.cell_size
         n = max(int(np.ceil(cfg.lane_lookahead / dx - 1e-9)), 1)
         J = int(round(cfg.lane_walkway / dy))
