@@ -9,8 +9,9 @@ Per tick (``sim.logging.TickLogger`` chunks under ``log_dir``, interrupt-safe; a
 * ``pred_nominal``, ``pred_dense``, ``pred_sparse`` (12): one-step-ahead ẋ predictions of the nominal affine
   model of the planned stance and of the dense/sparse residual models estimated from the samples *before*
   this one (predict, then add: out of sample);
-* ``u_cmd`` (5) the MPC input commanded, ``xdes`` (12) the MPC plan's state now, ``xref`` (12) the
-  reference (desired) state of the MPC cost now, ``swing_target`` (3),
+* ``u_cmd`` (5) the MPC input commanded, ``u_osc`` (5) the wrench sent to the OSC (``u_cmd`` unless
+  ``touchdown_force_ramp`` blends it after a switch; zero in double support), ``xdes`` (12) the MPC plan's
+  state now, ``xref`` (12) the reference (desired) state of the MPC cost now, ``swing_target`` (3),
   ``mpc_solved`` (a solve happened this tick), ``mpc_ok``, ``mpc_solve_time`` (s), ``mpc_cost`` (the followed
   plan's cost at a successful solve, else 0), ``tau`` (10) applied,
   ``clipped`` (torques clipped by the sim).
@@ -69,8 +70,8 @@ WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_
 LANE_HAZARD = "lane_obstacles=hazard,lane_clearance=0.12,lane_switch_margin=0.2"
 
 FIELDS = ("t", "x", "xdot", "mode", "contact", "sample", "r", "u", "foot", "force", "cop", "pred_nominal",
-          "pred_dense", "pred_sparse", "u_cmd", "xdes", "xref", "swing_target", "mpc_solved", "mpc_ok",
-          "mpc_solve_time", "mpc_cost", "tau", "clipped")
+          "pred_dense", "pred_sparse", "u_cmd", "u_osc", "xdes", "xref", "swing_target", "mpc_solved",
+          "mpc_ok", "mpc_solve_time", "mpc_cost", "tau", "clipped")
 
 
 @dataclass
@@ -191,6 +192,7 @@ def run_closed_loop(stack: ControllerStack, sim, duration: float, log_dir: Path 
             tl = time.perf_counter()
             sol = stack.mpc.solution
             mode = stack.gait.mode
+            plan = stack.plan
             rec = {
                 "t": t, "x": x, "xdot": xdot, "mode": MODE_CODE[mode],
                 "contact": [float(contacts[f].in_contact) for f in ("left", "right")],
@@ -201,6 +203,8 @@ def run_closed_loop(stack: ControllerStack, sim, duration: float, log_dir: Path 
                 "pred_nominal": preds["nominal"], "pred_dense": preds["dense"],
                 "pred_sparse": preds["sparse"],
                 "u_cmd": stack.mpc.input_at(t) if (sol is not None and mode != "double") else zeros5,
+                "u_osc": np.concatenate([plan.force, plan.moment[1:]]) if (plan.force is not None
+                                                                            and mode != "double") else zeros5,
                 "xdes": stack.mpc.state_at(t) if (sol is not None and mode != "double") else zeros12,
                 "xref": stack.reference_state(t),
                 "swing_target": stack.swing_target if stack.swing_target is not None else zeros3,

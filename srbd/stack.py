@@ -67,6 +67,10 @@ class StackConfig:
     over the horizon — the local fit is not extrapolated along the plan), ``offset_at_switch`` (with
     "offset", the first solve after a stance switch: "last_sample" the residual at the old stance's last
     sample, an extrapolation; "none" no residual for that solve; see ``ResidualModule.residuals_for_mpc``).
+    ``touchdown_force_ramp`` (s; 0 = off, the report): for that long after each stance switch the force sent
+    to the OSC moves linearly from the new stance foot's measured contact force at the switch to the MPC's
+    planned force, and the planned moment from zero (the SRBD puts the whole weight on the new foot at
+    once, while the real one takes it over from the old foot in some 20 ms).
     Perception: ``perception`` on/off, ``perception_rate`` (Hz), ``perception_self_filter`` (drop the
     robot's own legs from the depth points: spheres along each tarsus and foot).
     Start-up: ``standing_time`` (s of double-support standing), ``weight_shift_time`` (s moving the CoM over
@@ -191,6 +195,7 @@ class StackConfig:
     residual_gain: float = 1.0
     residual_use: str = "affine"
     offset_at_switch: str = "last_sample"
+    touchdown_force_ramp: float = 0.0
     perception: bool = False
     perception_rate: float = 10.0
     perception_self_filter: bool = True
@@ -370,6 +375,8 @@ class StackConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not (self.w_force >= 0 and np.isfinite(self.w_force)):
             raise ValueError(f"w_force must be >= 0, got {self.w_force}")
+        if not (np.isfinite(self.touchdown_force_ramp) and self.touchdown_force_ramp >= 0):
+            raise ValueError(f"touchdown_force_ramp must be >= 0 s, got {self.touchdown_force_ramp}")
 
     @property
     def start_time(self) -> float:
@@ -869,6 +876,7 @@ class ControllerStack:
         self._prev_mode = "double"
         self._target_frozen = None
         self._liftoff_ground = None
+        self._touchdown_force = None  # touchdown_force_ramp: the stance foot's force at the switch (3,), N
         self.lane_target = 0.0
         self.lane_offset = 0.0
         self.lane_velocity = 0.0  # m/s: the reference path's sideways speed while it changes lane
@@ -1131,6 +1139,7 @@ class ControllerStack:
             self._target_frozen = None
             if mode != "double":  # the swing foot's height at lift-off: the ground the CoM ramps from
                 self._liftoff_ground = float(self.foot_centre["right" if mode == "left" else "left"][2])
+                self._touchdown_force = np.array(obs.contacts[mode].force, dtype=float)
         self._prev_mode = mode
         R, _ = osc.base_pose()
         yaw = float(np.arctan2(R[1, 0], R[0, 0]))
@@ -1206,7 +1215,7 @@ class ControllerStack:
                 self._advance_touchdown(t, self.mpc.solution)
             timers.add("mpc", time.perf_counter() - tm)
         sol = self.mpc.solution
-        u = self.mpc.input_at(t)
+        u = self._ramped_input(t, self.mpc.input_at(t))
         swing_phase = (t - self.gait.fsm.swing_start) / cfg.mpc.mode_duration
         target = self._swing_target_of(sol)
         if self._target_frozen is not None and swing_phase > cfg.freeze_fraction:
@@ -1227,6 +1236,19 @@ class ControllerStack:
                          pelvis_rpy=[0.0, 0.0, 0.0],
                          com_xy=xdes[:2] if cfg.com_tracking else None,
                          com_velocity=xdes[6:9] if cfg.com_tracking else None)
+
+    def _ramped_input(self, t: float, u: np.ndarray) -> np.ndarray:
+        """The wrench (5,) sent to the OSC: the MPC's ``u``, or with ``touchdown_force_ramp`` within that
+        many s of the stance switch, the force blended linearly from the measured touchdown force and the
+        moment from zero."""
+        ramp = self.config.touchdown_force_ramp
+        if ramp <= 0 or self._touchdown_force is None:
+            return u
+        s = min(max((t - self.gait.fsm.swing_start) / ramp, 0.0), 1.0)
+        out = np.array(u, dtype=float)
+        out[:3] = self._touchdown_force + s * (out[:3] - self._touchdown_force)
+        out[3:] *= s
+        return out
 
     def _advance_touchdown(self, t: float, sol) -> None:
         """``step_timing_advance``: the planned touchdown ``step_timing_advance`` s earlier (not before

@@ -59,7 +59,7 @@ def test_stack_config_validation():
     for name, bad in (("foothold_search_radius", 0.0), ("foothold_fallback_radius", -0.1),
                       ("foothold_min_width", -0.01), ("foothold_retries", 1.5), ("foothold_region", -1.0),
                       ("lane_lookahead", 0.0), ("lateral_error_limit", float("nan")),
-                      ("swing_down_speed", 0.0)):
+                      ("swing_down_speed", 0.0), ("touchdown_force_ramp", -0.01)):
         with pytest.raises(ValueError, match=name):
             StackConfig(**{name: bad})
     lanes = stack_config("lane_offsets=0;0.15;-0.15,lateral_error_limit=0.1")
@@ -400,3 +400,47 @@ def test_step_timing_advance_in_closed_loop_plans_to_the_advanced_touchdown():
     assert stack.touchdowns_advanced > 0 and stack.touchdown_advance_s > 0
     assert len(checked) > 50 and np.abs(checked).max() < 1e-9
     assert sum(1 for e in result.fsm_events if e[1] == "early") > 0
+
+
+def test_touchdown_force_ramp_blends_the_measured_touchdown_force_into_the_plan():
+    """Walking with ``touchdown_force_ramp``: at every single-stance tick the wrench sent to the OSC is,
+    within the ramp after a switch, the stance foot's measured force at the switch (the previous tick's
+    readout) blended linearly into the MPC's input and the moment scaled from zero; after the ramp, the
+    MPC's input."""
+    from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK
+
+    ramp = 0.02
+    cfg = stack_config(WALK_STACK + "," + WALK_RESIDUALS + f",touchdown_force_ramp={ramp}", speed=0.5,
+                       residuals=True)
+    result, stack, sim = simulate(cfg, 1.9)
+    sim.close()
+    assert not result.fell
+    L = result.log
+    t, mode = L["t"], L["mode"]
+    foot = {1: 0, -1: 1}  # MODE_CODE: left stance 1, right -1
+    switches = [j for j in range(1, len(t)) if mode[j] != 0 and mode[j] != mode[j - 1]]
+    assert len(switches) >= 3  # the first stance and at least two single-to-single switches
+    inside = after = 0
+    for a, b in zip(switches, switches[1:] + [len(t)]):
+        f0 = L["force"][a - 1, foot[int(mode[a])]]
+        for k in range(a, b):
+            if mode[k] == 0:
+                break
+            s = min((t[k] - t[a]) / ramp, 1.0)
+            expected = np.concatenate([f0 + s * (L["u_cmd"][k, :3] - f0), s * L["u_cmd"][k, 3:]])
+            np.testing.assert_allclose(L["u_osc"][k], expected, rtol=1e-9, atol=1e-9)
+            inside += s < 1
+            after += s >= 1
+    assert inside >= 3 * int(ramp / cfg.dt) - 3 and after > 1000
+    # the ramp is not idle: a touched-down foot carries far less than the planned force at the switch
+    a = switches[1]
+    assert L["force"][a - 1, foot[int(mode[a])], 2] < 0.5 * L["u_cmd"][a, 2]
+
+
+def test_without_a_touchdown_ramp_the_osc_gets_the_mpc_input(short_run):
+    result, _ = short_run
+    L = result.log
+    single = L["mode"] != 0
+    assert single.sum() > 300
+    np.testing.assert_array_equal(L["u_osc"][single], L["u_cmd"][single])
+    assert not L["u_osc"][~single].any()
