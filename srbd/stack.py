@@ -707,6 +707,7 @@ class ResidualModule:
             est.reset()
         self.samples = 0
         self.last_z = None
+        self.last_z_of = {}  # stance -> (z, u) of its latest sample: per_stance offsets are evaluated there
 
     def _get(self, structure: str, stance: str):
         est = self.estimators[structure]
@@ -732,6 +733,7 @@ class ResidualModule:
                 self.estimators[s].add(x, r, u, xdot, A, B, b, impact=impact)
         self.samples += 1
         self.last_z = (stance, np.concatenate([x, r]), np.asarray(u, float).copy())
+        self.last_z_of[stance] = self.last_z[1:]
 
     def residuals_for_mpc(self, stances: tuple[str, ...]):
         """``(Â, B̂, b̂)`` per mode (leading axis n_modes) of the configured structure, times the gain.
@@ -740,12 +742,23 @@ class ResidualModule:
         switch that sample is the old stance's (its foot, its force fading to zero), and the estimate, fitted
         on samples in which the foot did not move, extrapolates: offsets of 3-6 m/s² on the CoM
         acceleration in the first solve of every stance (flat ground, 0.5 m/s). ``offset_at_switch``:
-        ``"last_sample"`` uses it anyway (the tuned default), ``"none"`` gives no residual for that solve."""
+        ``"last_sample"`` uses it anyway (the tuned default), ``"none"`` gives no residual for that solve.
+        With ``per_stance`` each mode's estimator is evaluated at the latest sample of its own stance (zero
+        before it has one): the other stance's fit, evaluated at this stance's sample, extrapolates across
+        the feet and threw the robot within 1.3 s on flat ground."""
         g = self.config.residual_gain
         if self.config.residual_use == "offset":
             last = getattr(self, "last_z", None)
             if last is None or (last[0] != stances[0] and self.config.offset_at_switch == "none"):
                 return None
+            if self.config.per_stance:
+                offs = np.zeros((len(stances), 12))
+                for k, s in enumerate(stances):
+                    if s in self.last_z_of:
+                        a, b, c = self._get(self.config.residual_structure, s).estimate()
+                        z, u = self.last_z_of[s]
+                        offs[k] = a @ z + b @ u + c
+                return (np.zeros((len(stances), 12, 15)), np.zeros((len(stances), 12, 5)), g * offs)
             est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
             _, z, u = last
             offs = np.stack([a @ z + b @ u + c for a, b, c in est])

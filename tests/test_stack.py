@@ -170,6 +170,40 @@ def test_offset_residual_is_the_estimate_at_the_last_sample_of_the_same_stance(s
         StackConfig(offset_at_switch="zero")
 
 
+def test_per_stance_offsets_are_each_stances_fit_at_its_own_latest_sample(short_run):
+    """``per_stance`` with ``residual_use=offset``: two synthetic stances with different known residuals;
+    each mode's offset is its own stance's fit at that stance's latest sample, which recovers that stance's
+    residual there, and a stance with no sample yet gets none."""
+    _, stack = short_run
+    cfg = stack_config("residual_use=offset,residual_structure=dense,per_stance=true", residuals=True,
+                       window=30)
+    residual = ControllerStack(cfg, cassie=stack.cassie).residual
+    rng = np.random.default_rng(4)
+    true_W = {s: 0.1 * rng.standard_normal((12, 21)) for s in ("left", "right")}
+    last = {}
+
+    def feed(stance, n):
+        A, B, b = residual.model.linearize(stance)
+        for _ in range(n):
+            x, r, u = rng.standard_normal(12), rng.standard_normal(3), rng.standard_normal(5)
+            z = np.concatenate([x, r, u, [1.0]])
+            residual.update(0.0, stance, x, r, u, A @ z[:15] + B @ u + b + true_W[stance] @ z)
+            last[stance] = z
+
+    feed("left", 60)
+    offs = residual.residuals_for_mpc(("left", "right", "left"))[2]
+    assert not offs[1].any()  # no right-stance sample yet
+    np.testing.assert_allclose(offs[0], true_W["left"] @ last["left"], atol=0.05)
+    np.testing.assert_array_equal(offs[0], offs[2])
+    feed("right", 60)
+    offs = residual.residuals_for_mpc(("right", "left", "right"))[2]
+    for k, s in enumerate(("right", "left")):
+        Ahat, Bhat, chat = residual._get("dense", s).estimate()
+        z = last[s]
+        np.testing.assert_allclose(offs[k], Ahat @ z[:15] + Bhat @ z[15:20] + chat, atol=1e-12)
+        np.testing.assert_allclose(offs[k], true_W[s] @ z, atol=0.05)
+
+
 def test_pin_reach_slack_replans_only_an_infeasible_pin(cassie_rounded_params):
     """``pin_reach_slack``: every feasible solve is the hard reach box's, bitwise; a foothold pinned out of
     reach, infeasible with the hard box (the plain module keeps the previous plan), is planned with the soft
