@@ -745,7 +745,8 @@ class ResidualModule:
         ``"last_sample"`` uses it anyway (the tuned default), ``"none"`` gives no residual for that solve.
         With ``per_stance`` each mode's estimator is evaluated at the latest sample of its own stance (zero
         before it has one): the other stance's fit, evaluated at this stance's sample, extrapolates across
-        the feet and threw the robot within 1.3 s on flat ground."""
+        the feet and threw the robot 1.3 s after the take-over on flat ground. It still falls there, 3 s
+        after it: when a stance starts, its window holds only the end of its previous phase."""
         g = self.config.residual_gain
         if self.config.residual_use == "offset":
             last = getattr(self, "last_z", None)
