@@ -466,9 +466,9 @@ def test_touchdown_force_ramp_blends_the_measured_touchdown_force_into_the_plan(
             inside += s < 1
             after += s >= 1
     assert inside >= 3 * int(ramp / cfg.dt) - 3 and after > 1000
-    # the ramp is not idle: a touched-down foot carries far less than the planned force at the switch
-    a = switches[1]
-    assert L["force"][a - 1, foot[int(mode[a])], 2] < 0.5 * L["u_cmd"][a, 2]
+    # the blend is not idle: at every switch the measured force differs from the plan's by over 20 N
+    for a in switches:
+        assert np.abs(L["force"][a - 1, foot[int(mode[a])]] - L["u_cmd"][a, :3]).max() > 20.0
 
 
 def test_without_a_touchdown_ramp_the_osc_gets_the_mpc_input(short_run):
