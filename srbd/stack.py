@@ -70,9 +70,9 @@ class StackConfig:
     ``touchdown_force_ramp`` (s; 0 = off, the report): for that long after each stance switch the force sent
     to the OSC moves linearly from the new stance foot's measured contact force at the switch to the MPC's
     planned force, and the planned moment from zero: a bumpless hand-over for the OSC's force objective.
-    In this sim the load moves to the new foot within one 0.5 ms tick (flat ground, 0.5 m/s: 0 N two ticks
-    before the switch, 1.0 times its stance median at it), so the measured force is the touchdown's, not a
-    small one.
+    In this sim the load moves to the new foot within one 0.5 ms tick (flat ground, 0.5 m/s: its force reads
+    0.02 times its stance median one tick before the switch and 1.03 times at it), so the measured force is
+    the touchdown's, not a small one.
     Perception: ``perception`` on/off, ``perception_rate`` (Hz), ``perception_self_filter`` (drop the
     robot's own legs from the depth points: spheres along each tarsus and foot).
     Start-up: ``standing_time`` (s of double-support standing), ``weight_shift_time`` (s moving the CoM over
