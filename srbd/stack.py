@@ -754,17 +754,12 @@ class ResidualModule:
             last = getattr(self, "last_z", None)
             if last is None or (last[0] != stances[0] and self.config.offset_at_switch == "none"):
                 return None
-            if self.config.per_stance:
-                offs = np.zeros((len(stances), 12))
-                for k, s in enumerate(stances):
-                    if s in self.last_z_of:
-                        a, b, c = self._get(self.config.residual_structure, s).estimate()
-                        z, u = self.last_z_of[s]
-                        offs[k] = a @ z + b @ u + c
-                return (np.zeros((len(stances), 12, 15)), np.zeros((len(stances), 12, 5)), g * offs)
-            est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
-            _, z, u = last
-            offs = np.stack([a @ z + b @ u + c for a, b, c in est])
+            offs = np.zeros((len(stances), 12))
+            for k, s in enumerate(stances):
+                point = self.last_z_of.get(s) if self.config.per_stance else last[1:]
+                if point is not None:
+                    a, b, c = self._get(self.config.residual_structure, s).estimate()
+                    offs[k] = a @ point[0] + b @ point[1] + c
             return (np.zeros((len(stances), 12, 15)), np.zeros((len(stances), 12, 5)), g * offs)
         est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
         return tuple(g * np.stack([e[k] for e in est]) for k in range(3))
