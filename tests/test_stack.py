@@ -442,6 +442,7 @@ def test_touchdown_force_ramp_blends_the_measured_touchdown_force_into_the_plan(
     readout) blended linearly into the MPC's input and the moment scaled from zero; after the ramp, the
     MPC's input."""
     from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK
+    from srbd.stack import MODE_CODE
 
     ramp = 0.02
     cfg = stack_config(WALK_STACK + "," + WALK_RESIDUALS + f",touchdown_force_ramp={ramp}", speed=0.5,
@@ -451,7 +452,7 @@ def test_touchdown_force_ramp_blends_the_measured_touchdown_force_into_the_plan(
     assert not result.fell
     L = result.log
     t, mode = L["t"], L["mode"]
-    foot = {1: 0, -1: 1}  # MODE_CODE: left stance 1, right -1
+    foot = {MODE_CODE["left"]: 0, MODE_CODE["right"]: 1}  # log mode code -> index in the per-foot arrays
     switches = [j for j in range(1, len(t)) if mode[j] != 0 and mode[j] != mode[j - 1]]
     assert len(switches) >= 3  # the first stance and at least two single-to-single switches
     inside = after = 0
