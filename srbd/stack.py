@@ -74,7 +74,10 @@ class StackConfig:
     0.02 times its stance median one tick before the switch and 1.03 times at it), so the measured force is
     the touchdown's, not a small one.
     Perception: ``perception`` on/off, ``perception_rate`` (Hz), ``perception_self_filter`` (drop the
-    robot's own legs from the depth points: spheres along each tarsus and foot).
+    robot's own legs from the depth points: spheres along each tarsus and foot), ``perception_map_extent``
+    and ``perception_map_offset`` (m, x and y: the height map's size and its centre's offset from the body
+    in the heading frame, ``perception.heightmap.HeightMapConfig``; the default keeps 0.4 m behind the
+    body, too little for a whole foot a backward step away).
     Start-up: ``standing_time`` (s of double-support standing), ``weight_shift_time`` (s moving the CoM over
     the first stance foot), ``shift_fraction`` (0: stay at the middle, 1: over the foot), ``first_stance``.
     Low level: ``stance_force`` ("jacobian": the report's ``τ = −Jᵀf`` on the stance leg; "track": force
@@ -99,7 +102,9 @@ class StackConfig:
     steppable centre cell; ``"support"``: the foothold within the search radius with the most of the foot on
     level steppable cells, ``PerceptionModule.footprint_best_support``; ``"stride"``: first a whole-foot
     foothold a longer or shorter step away, within ``foothold_stride_reach`` m along the heading and 4 cm
-    across, then the nearest cell), ``foothold_min_width`` (m,
+    across, then the nearest cell; ``"shorter"``: as ``"stride"``, but only a shorter step, no farther along
+    the heading from the stance foot than the MPC's: at a riser next to the stance foot, never across a
+    hole), ``foothold_min_width`` (m,
     perception: a moved foothold keeps at least this lateral distance, across the heading, on its own side
     of the stance foot; 0 = any side: the nearest safe cell
     next to a hole was often beside or across the stance foot, where the pinned re-plan is infeasible),
@@ -201,6 +206,8 @@ class StackConfig:
     perception: bool = False
     perception_rate: float = 10.0
     perception_self_filter: bool = True
+    perception_map_extent: tuple[float, float] = (1.6, 1.2)
+    perception_map_offset: tuple[float, float] = (0.4, 0.0)
     standing_time: float = 0.3
     weight_shift_time: float = 0.8
     shift_fraction: float = 0.7
@@ -311,8 +318,8 @@ class StackConfig:
             raise ValueError(f"foothold_search_radius must be > 0 m, got {self.foothold_search_radius}")
         if not (np.isfinite(self.foothold_fallback_radius) and self.foothold_fallback_radius >= 0):
             raise ValueError(f"foothold_fallback_radius must be >= 0 m, got {self.foothold_fallback_radius}")
-        if self.foothold_fallback not in ("cell", "support", "stride"):
-            raise ValueError("foothold_fallback must be 'cell', 'support' or 'stride', got "
+        if self.foothold_fallback not in ("cell", "support", "stride", "shorter"):
+            raise ValueError("foothold_fallback must be 'cell', 'support', 'stride' or 'shorter', got "
                              f"{self.foothold_fallback!r}")
         if not (np.isfinite(self.foothold_stride_reach) and self.foothold_stride_reach > 0):
             raise ValueError(f"foothold_stride_reach must be > 0 m, got {self.foothold_stride_reach}")
@@ -478,9 +485,12 @@ class PerceptionModule:
         self.enabled = config.perception
         self.planner = None
         if self.enabled:
-            from perception.planner import FootholdPlanner
+            from perception.heightmap import HeightMapConfig
+            from perception.planner import FootholdPlanner, FootholdPlannerConfig
 
-            self.planner = FootholdPlanner()
+            grid = HeightMapConfig(extent=tuple(config.perception_map_extent),
+                                   offset=tuple(config.perception_map_offset))
+            self.planner = FootholdPlanner(FootholdPlannerConfig(height_map=grid))
         self.reset()
 
     def reset(self) -> None:
@@ -594,13 +604,22 @@ class PerceptionModule:
         return np.array([*(np.asarray(xy, float)[:2] + off[best]), level[best]])
 
     def fallback_foothold(self, xy, yaw: float, half_length: float, kind: str = "cell",
-                          radius: float = 0.2, stride_reach: float = 0.35) -> np.ndarray | None:
+                          radius: float = 0.2, stride_reach: float = 0.35,
+                          stance_foot=None) -> np.ndarray | None:
         """A foothold (3,) for ``xy`` when no whole foot fits nearby (``StackConfig.foothold_fallback``):
         ``"cell"`` the nearest steppable centre cell (:meth:`query`); ``"stride"`` first a whole-foot one on
-        the heading line within ``stride_reach`` m (4 cm across), then the cell; ``"support"``
+        the heading line within ``stride_reach`` m (4 cm across), then the cell; ``"shorter"`` the same, but
+        only a spot between ``stance_foot`` (3,) and ``xy`` along the heading (up to 5 cm past the stance
+        foot): a shorter step, never a longer one across what blocks ``xy``; ``"support"``
         :meth:`footprint_best_support` within ``radius``. None without one; counts a move."""
-        if kind == "stride":
+        if kind in ("stride", "shorter"):
             line = self.footprint_candidates(xy, yaw, half_length, radius=stride_reach, across_limit=0.04)
+            if kind == "shorter" and len(line) and stance_foot is not None:
+                along = np.array([np.cos(yaw), np.sin(yaw)])
+                stance = np.asarray(stance_foot, float)[:2]
+                step = (np.asarray(xy, float)[:2] - stance) @ along
+                ahead = ((line[:, :2] - stance) @ along) * (1.0 if step >= 0 else -1.0)
+                line = line[(ahead >= -0.05) & (ahead <= abs(step) + 1e-9)]
             if not len(line):
                 return self.query(xy)
             fh = line[0]
@@ -1418,7 +1437,7 @@ class ControllerStack:
                 fh = perception.fallback_foothold(
                     target[:2], yaw, cfg.foothold_footprint, cfg.foothold_fallback,
                     radius=max(cfg.foothold_search_radius, cfg.foothold_fallback_radius),
-                    stride_reach=cfg.foothold_stride_reach)
+                    stride_reach=cfg.foothold_stride_reach, stance_foot=stance_foot)
                 cands = np.zeros((0, 3)) if fh is None else fh[None, :]
         else:
             fh = perception.query(target[:2])

@@ -391,3 +391,56 @@ def test_lane_path_goes_round_the_hole_and_is_the_cheapest(com_y):
         StackConfig(lane_planner="dp")
     with pytest.raises(ValueError, match="lane_walkway"):
         StackConfig(lane_walkway=0.0)
+
+
+def test_shorter_fallback_steps_next_to_the_stance_foot_never_across_the_hole():
+    """``foothold_fallback="shorter"``: a whole-foot spot on the heading line between the stance foot and
+    the MPC's foothold (``PerceptionModule.fallback_foothold``). A backward step to just before a 5 cm
+    riser (the stance foot on the step, the map starting 0.23 m behind the target, so no whole foot fits on
+    the low ground) goes onto the step next to the stance foot, where ``"cell"`` puts the foot across the
+    riser; a foot aimed into a hole too small for it goes to the near rim, where ``"stride"`` goes across
+    the hole to the far rim."""
+    perception = PerceptionModule(StackConfig(perception=True))
+    planner = perception.planner
+    pmap = planner.assume_flat((1.1, 0.0), 0.0, radius=3.0)
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    riser = np.where(X < 0.68, np.nan, np.where(X > 1.0, 0.05, 0.0))
+    planner._publish(riser, hm.counts, hm.origin, pmap.reach)
+    stance, target = np.array([1.2, 0.09, 0.05]), np.array([0.915, -0.01])
+    assert len(perception.footprint_candidates(target, 0.0, 0.12, radius=0.2)) == 0
+    cell = perception.fallback_foothold(target, 0.0, 0.12, "cell")
+    foot = cell[:2] + np.array([[-0.12, 0.0], [0.12, 0.0]])
+    assert np.ptp(planner.height(foot)) > 0.04  # heel on the low ground, toe on the step
+    fh = perception.fallback_foothold(target, 0.0, 0.12, "shorter", stance_foot=stance)
+    assert fh[2] == pytest.approx(0.05, abs=1e-3) and target[0] < fh[0] <= stance[0] + 0.05
+    assert len(perception.footprint_candidates(fh[:2], 0.0, 0.12, radius=1e-6)) == 1  # a whole foot
+    # a 22 cm hole ahead of the stance foot, the foot aimed into it
+    planner.reset()
+    pmap = planner.assume_flat((0.6, 0.0), 0.0, radius=3.0)
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    hole = (np.abs(X - 0.61) < 0.11) & (np.abs(Y) < 0.3)
+    planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+    stance, target = np.array([0.2, 0.1, 0.0]), np.array([0.64, -0.01])  # nearer the far rim
+    stride = perception.fallback_foothold(target, 0.0, 0.12, "stride", stride_reach=0.4)
+    shorter = perception.fallback_foothold(target, 0.0, 0.12, "shorter", stride_reach=0.4, stance_foot=stance)
+    assert stride[0] > 0.72 + 0.12 - 1e-9  # across the hole: the whole foot past its far edge
+    assert stance[0] - 0.05 <= shorter[0] <= 0.5 - 0.12 + 1e-9  # the near rim, the whole foot before it
+    assert abs(shorter[2]) < 1e-3 and abs(stride[2]) < 1e-3
+    with pytest.raises(ValueError, match="foothold_fallback"):
+        StackConfig(foothold_fallback="riser")
+
+
+def test_perception_map_extent_and_offset_reach_the_planner():
+    """``perception_map_extent``/``perception_map_offset`` set the planner's height-map grid; the defaults
+    are ``HeightMapConfig``'s, so a default stack maps what a default planner maps."""
+    from perception.heightmap import HeightMapConfig
+
+    default = PerceptionModule(StackConfig(perception=True)).planner.config.height_map
+    assert default == HeightMapConfig()
+    longer = PerceptionModule(StackConfig(perception=True, perception_map_extent=(2.0, 1.2),
+                                          perception_map_offset=(0.2, 0.0))).planner.config.height_map
+    assert longer.extent == (2.0, 1.2) and longer.offset == (0.2, 0.0) and longer.shape == (60, 100)
+    with pytest.raises(ValueError, match="extent"):
+        PerceptionModule(StackConfig(perception=True, perception_map_extent=(0.0, 1.2)))
