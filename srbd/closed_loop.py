@@ -54,7 +54,9 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot"
 # and the fall), the swing target's ground height from the map at the MPC's optimized foothold (it was
 # queried at the nominal one: a foot 10 cm before a step was sent 5 cm too high), the swing foot up before
 # over a step and over before down, and the whole foot (±12 cm along the heading) on steppable level cells
-# (a centre 4 cm past an edge put the heel on it).
+# (a centre 4 cm past an edge put the heel on it). The height map keeps 0.8 m behind the body, not 0.4 m: a
+# backward step (a recovery after a step up or down, or the first solve of a stance) put its whole foot off
+# the map, so the fallback pinned a foot across a riser or the foot landed on the map's unverified border.
 # On potholes, moving one foothold at a time round a hole that blocks a foot's line sets off a lateral
 # stagger; the lane planner (lane_offsets) moves the whole path sideways to foot lines that stay clear
 # ahead, with a stiffer pull to the path (lateral position weight 50) that asks for at most 10 cm of
@@ -62,7 +64,8 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot"
 # lag at once threw the robot over).
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
-                "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1")
+                "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1,"
+                "perception_map_extent=2.0;1.2,perception_map_offset=0.2;0")
 # Lanes judged on the terrain's hazard cells (not on ~steppable, whose eroded map edge made the outer lanes
 # look blocked), 12 cm clear (the old 6 cm plus the 6 cm foot disc ~steppable included), switching only for a
 # lane 0.2 m clearer (a step edge crosses every lane): the principled variant. Over potholes seeds 0-19 it

@@ -10,8 +10,9 @@ heights, on by default), an optional lateral push (``--push-force`` N for ``--pu
 on the CoM's lateral position, residual
 as a translational offset; ``--terrain-adapt true`` appends ``WALK_TERRAIN``: CoM height reference ramped
 across terrain steps, foothold heights at the optimized footholds, step-aware swing, whole-foot
-steppability). ``--residual-use affine`` feeds the residual the report's way, the full affine ``(Â, B̂, b̂)``
-in every row, instead of ``WALK_RESIDUALS`` (it makes the MPC diverge within a few steps);
+steppability, a height map that keeps 0.8 m behind the body). ``--residual-use affine`` feeds the
+residual the report's way, the full affine ``(Â, B̂, b̂)`` in every row, instead of ``WALK_RESIDUALS``
+(it makes the MPC diverge within a few steps);
 ``--impact-handling downweight|skip``: the estimator's treatment of the samples right after a touchdown.
 Writes ``walk.png`` (path, footholds, speed, height), ``walk.gif`` (chase camera) and the per-tick log.
 Metrics: ``fell``, ``duration_s``, ``steps``, ``distance_m``, ``mean_speed`` (after the take-over),
