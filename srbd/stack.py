@@ -77,7 +77,7 @@ class StackConfig:
     robot's own legs from the depth points: spheres along each tarsus and foot), ``perception_map_extent``
     and ``perception_map_offset`` (m, x and y: the height map's size and its centre's offset from the body
     in the heading frame, ``perception.heightmap.HeightMapConfig``; the default keeps 0.4 m behind the
-    body, too little for a whole foot a backward step away).
+    body, too little for a whole foot a backward step away: ``WALK_TERRAIN`` keeps 0.8 m).
     Start-up: ``standing_time`` (s of double-support standing), ``weight_shift_time`` (s moving the CoM over
     the first stance foot), ``shift_fraction`` (0: stay at the middle, 1: over the foot), ``first_stance``.
     Low level: ``stance_force`` ("jacobian": the report's ``τ = −Jᵀf`` on the stance leg; "track": force
