@@ -612,9 +612,11 @@ class PerceptionModule:
         only a spot between ``stance_foot`` (3,) and ``xy`` along the heading (up to 5 cm past the stance
         foot): a shorter step, never a longer one across what blocks ``xy``; ``"support"``
         :meth:`footprint_best_support` within ``radius``. None without one; counts a move."""
+        if kind == "shorter" and stance_foot is None:
+            raise ValueError("the 'shorter' fallback needs the stance foot")
         if kind in ("stride", "shorter"):
             line = self.footprint_candidates(xy, yaw, half_length, radius=stride_reach, across_limit=0.04)
-            if kind == "shorter" and len(line) and stance_foot is not None:
+            if kind == "shorter" and len(line):
                 along = np.array([np.cos(yaw), np.sin(yaw)])
                 stance = np.asarray(stance_foot, float)[:2]
                 step = (np.asarray(xy, float)[:2] - stance) @ along

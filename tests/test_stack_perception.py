@@ -428,8 +428,10 @@ def test_shorter_fallback_steps_next_to_the_stance_foot_never_across_the_hole():
     assert stride[0] > 0.72 + 0.12 - 1e-9  # across the hole: the whole foot past its far edge
     assert stance[0] - 0.05 <= shorter[0] <= 0.5 - 0.12 + 1e-9  # the near rim, the whole foot before it
     assert abs(shorter[2]) < 1e-3 and abs(stride[2]) < 1e-3
+    with pytest.raises(ValueError, match="stance foot"):
+        perception.fallback_foothold(target, 0.0, 0.12, "shorter")
     with pytest.raises(ValueError, match="foothold_fallback"):
-        StackConfig(foothold_fallback="riser")
+        StackConfig(foothold_fallback="longer")
 
 
 def test_perception_map_extent_and_offset_reach_the_planner():
