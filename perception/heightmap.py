@@ -158,7 +158,11 @@ def build_height_map(points_world: np.ndarray, center_xy: np.ndarray, config: He
 class SteppabilityConfig:
     """``max_slope`` (m/m) of the terrain gradient; reach ``step_up`` / ``step_down`` (m) about the stance
     foot height, or, without one, the leg length range ``leg_min``..``leg_max`` (m) below the body origin;
-    ``foot_radius`` (m): the steppable region is eroded by a disc of this radius."""
+    ``foot_radius`` (m): the steppable region is eroded by a disc of this radius; ``fit_half_length`` and
+    ``fit_half_width`` (m; 0 = off): then only cells under a foot rectangle of these half sizes that fits
+    wholly on the eroded region at one of ``fit_headings`` headings in [0, pi) stay steppable (a
+    morphological opening), so a patch too small for the foot, such as the floor of a small hole, is not
+    steppable."""
 
     max_slope: float = 0.5
     step_up: float = 0.25
@@ -166,14 +170,20 @@ class SteppabilityConfig:
     leg_min: float = 0.55
     leg_max: float = 1.10
     foot_radius: float = 0.06
+    fit_half_length: float = 0.0
+    fit_half_width: float = 0.0
+    fit_headings: int = 4
 
     def __post_init__(self):
-        for name in ("max_slope", "step_up", "step_down", "leg_min", "leg_max", "foot_radius"):
+        for name in ("max_slope", "step_up", "step_down", "leg_min", "leg_max", "foot_radius",
+                     "fit_half_length", "fit_half_width"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"SteppabilityConfig.{name} must be finite and >= 0, got {value}")
         if self.leg_min > self.leg_max:
             raise ValueError(f"need leg_min <= leg_max, got {self.leg_min} > {self.leg_max}")
+        if not (isinstance(self.fit_headings, int) and self.fit_headings >= 1):
+            raise ValueError(f"SteppabilityConfig.fit_headings must be an int >= 1, got {self.fit_headings}")
 
     def reach(self, stance_foot_height: float | None, body_height: float) -> tuple[float, float]:
         """Reachable terrain height interval ``(low, high)`` in m."""
@@ -206,6 +216,23 @@ def foot_kernel(foot_radius: float, cell_size: float) -> np.ndarray | None:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
 
 
+def foot_kernel_cells(half_length: float, half_width: float, yaw: float, cell_size: float) -> np.ndarray:
+    """(k, k) uint8 structuring element: the cells covered by a foot rectangle (m) rotated by ``yaw`` (rad),
+    centred on the kernel's middle cell (an odd size)."""
+    if not (half_length >= 0 and half_width >= 0 and cell_size > 0):
+        raise ValueError("need half_length, half_width >= 0 and cell_size > 0")
+    reach = np.hypot(half_length, half_width)
+    n = int(np.ceil(reach / cell_size))
+    g = np.arange(-n, n + 1) * cell_size
+    X, Y = np.meshgrid(g, g)  # rows: y, columns: x (the height map's layout)
+    c, s = np.cos(yaw), np.sin(yaw)
+    along = c * X + s * Y
+    across = -s * X + c * Y
+    half = 0.5 * cell_size + 1e-9  # a cell counts when the rectangle comes within half a cell of its centre
+    inside = (np.abs(along) <= half_length + half) & (np.abs(across) <= half_width + half)
+    return inside.astype(np.uint8)
+
+
 def _terrain_ok(heights, grad, reach, config) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         return np.isfinite(grad) & (grad <= config.max_slope) & (heights >= reach[0]) & (heights <= reach[1])
@@ -223,11 +250,29 @@ def terrain_hazard(height_map: HeightMap, gradient: np.ndarray, reach: tuple[flo
 def steppable_mask(height_map: HeightMap, reach: tuple[float, float], config: SteppabilityConfig
                    ) -> tuple[np.ndarray, np.ndarray]:
     """``(steppable, gradient)``: (ny, nx) bool and m/m. Not steppable: unknown, gradient above
-    ``max_slope``, height outside ``reach``; then eroded by the foot disc (off-map = not steppable)."""
+    ``max_slope``, height outside ``reach``; then eroded by the foot disc (off-map = not steppable) and,
+    with ``config.fit_half_length`` > 0, opened by the foot rectangle (:func:`foot_fit_mask`)."""
     grad = terrain_gradient(height_map.heights, height_map.cell_size)
     ok = _terrain_ok(height_map.heights, grad, reach, config)
     kernel = foot_kernel(config.foot_radius, height_map.cell_size)
     if kernel is not None:
         ok = cv2.erode(ok.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         ok = ok.astype(bool)
+    if config.fit_half_length > 0:
+        ok = foot_fit_mask(ok, config.fit_half_length, config.fit_half_width, height_map.cell_size,
+                           config.fit_headings)
     return ok, grad
+
+
+def foot_fit_mask(mask: np.ndarray, half_length: float, half_width: float, cell_size: float,
+                  headings: int = 4) -> np.ndarray:
+    """(ny, nx) bool: the cells of ``mask`` covered by a ``half_length`` × ``half_width`` (m) foot rectangle
+    that lies wholly in ``mask`` at one of ``headings`` headings ``k pi / headings``: the union of the
+    morphological openings by the rotated foot (cells off the grid count as outside ``mask``)."""
+    m = mask.astype(np.uint8)
+    out = np.zeros(mask.shape, bool)
+    for k in range(headings):
+        kernel = foot_kernel_cells(half_length, half_width, k * np.pi / headings, cell_size)
+        centres = cv2.erode(m, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        out |= cv2.dilate(centres, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    return out & mask

@@ -20,24 +20,8 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from perception.heightmap import foot_kernel_cells
 from perception.planner import PlannerMap
-
-
-def foot_kernel_cells(half_length: float, half_width: float, yaw: float, cell_size: float) -> np.ndarray:
-    """(k, k) uint8 structuring element: the cells covered by a foot rectangle (m) rotated by ``yaw`` (rad),
-    centred on the kernel's middle cell (an odd size)."""
-    if not (half_length >= 0 and half_width >= 0 and cell_size > 0):
-        raise ValueError("need half_length, half_width >= 0 and cell_size > 0")
-    reach = np.hypot(half_length, half_width)
-    n = int(np.ceil(reach / cell_size))
-    g = np.arange(-n, n + 1) * cell_size
-    X, Y = np.meshgrid(g, g)  # rows: y, columns: x (the height map's layout)
-    c, s = np.cos(yaw), np.sin(yaw)
-    along = c * X + s * Y
-    across = -s * X + c * Y
-    half = 0.5 * cell_size + 1e-9  # a cell counts when the rectangle comes within half a cell of its centre
-    inside = (np.abs(along) <= half_length + half) & (np.abs(across) <= half_width + half)
-    return inside.astype(np.uint8)
 
 
 def safe_centre_mask(pmap: PlannerMap, half_length: float, half_width: float, yaw: float = 0.0,

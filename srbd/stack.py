@@ -77,7 +77,10 @@ class StackConfig:
     robot's own legs from the depth points: spheres along each tarsus and foot), ``perception_map_extent``
     and ``perception_map_offset`` (m, x and y: the height map's size and its centre's offset from the body
     in the heading frame, ``perception.heightmap.HeightMapConfig``; the default keeps 0.4 m behind the
-    body, too little for a whole foot a backward step away: ``WALK_TERRAIN`` keeps 0.8 m).
+    body, too little for a whole foot a backward step away: ``WALK_TERRAIN`` keeps 0.8 m),
+    ``perception_foot_fit`` (only cells under a whole foot, ``foothold_footprint`` along and ±3 cm across,
+    that fits on the steppable region at one of four headings stay steppable: a pothole's floor too small
+    for the foot is then not a fallback foothold; ``perception.heightmap.foot_fit_mask``).
     Start-up: ``standing_time`` (s of double-support standing), ``weight_shift_time`` (s moving the CoM over
     the first stance foot), ``shift_fraction`` (0: stay at the middle, 1: over the foot), ``first_stance``.
     Low level: ``stance_force`` ("jacobian": the report's ``τ = −Jᵀf`` on the stance leg; "track": force
@@ -208,6 +211,7 @@ class StackConfig:
     perception_self_filter: bool = True
     perception_map_extent: tuple[float, float] = (1.6, 1.2)
     perception_map_offset: tuple[float, float] = (0.4, 0.0)
+    perception_foot_fit: bool = False
     standing_time: float = 0.3
     weight_shift_time: float = 0.8
     shift_fraction: float = 0.7
@@ -293,6 +297,8 @@ class StackConfig:
             raise ValueError(f"ridge must be >= 0, got {self.ridge}")
         if not (np.isfinite(self.residual_gain) and self.residual_gain >= 0):
             raise ValueError(f"residual_gain must be >= 0, got {self.residual_gain}")
+        if self.perception_foot_fit and not self.foothold_footprint > 0:
+            raise ValueError("perception_foot_fit needs foothold_footprint > 0 (the foot it fits)")
         if not (self.perception_rate > 0 and np.isfinite(self.perception_rate)):
             raise ValueError(f"perception_rate must be > 0 Hz, got {self.perception_rate}")
         for name in ("standing_time", "weight_shift_time"):
@@ -485,12 +491,14 @@ class PerceptionModule:
         self.enabled = config.perception
         self.planner = None
         if self.enabled:
-            from perception.heightmap import HeightMapConfig
+            from perception.heightmap import HeightMapConfig, SteppabilityConfig
             from perception.planner import FootholdPlanner, FootholdPlannerConfig
 
             grid = HeightMapConfig(extent=tuple(config.perception_map_extent),
                                    offset=tuple(config.perception_map_offset))
-            self.planner = FootholdPlanner(FootholdPlannerConfig(height_map=grid))
+            fit = config.foothold_footprint if config.perception_foot_fit else 0.0
+            steppability = SteppabilityConfig(fit_half_length=fit, fit_half_width=0.03 if fit else 0.0)
+            self.planner = FootholdPlanner(FootholdPlannerConfig(height_map=grid, steppability=steppability))
         self.reset()
 
     def reset(self) -> None:

@@ -111,3 +111,57 @@ def test_safe_region_moves_to_the_nearest_safe_cell():
     # out of reach of any safe cell / nothing safe
     assert safe_region(pmap, want, mask, max_move=0.01) is None
     assert safe_region(pmap, want, np.zeros_like(mask)) is None
+
+
+def _brute_fit(mask, half_length, half_width, headings):
+    """Cells of ``mask`` under some foot rectangle (rasterized as :func:`foot_kernel_cells`) that lies
+    wholly in ``mask`` and on the grid, at one of the headings, by enumerating every placement."""
+    ny, nx = mask.shape
+    out = np.zeros_like(mask)
+    for k in range(headings):
+        kernel = foot_kernel_cells(half_length, half_width, k * np.pi / headings, CELL).astype(bool)
+        r = kernel.shape[0] // 2
+        dy, dx = np.nonzero(kernel)
+        dy, dx = dy - r, dx - r
+        for iy in range(ny):
+            for ix in range(nx):
+                cy, cx = iy + dy, ix + dx
+                if (cy.min() >= 0 and cx.min() >= 0 and cy.max() < ny and cx.max() < nx
+                        and mask[cy, cx].all()):
+                    out[cy, cx] = True
+    return out & mask
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_foot_fit_mask_equals_brute_force(seed):
+    """``perception.heightmap.foot_fit_mask`` against every placement of the rotated foot: on random
+    blobs and a pothole too small for the foot, whose floor it removes while the walkway stays."""
+    from perception.heightmap import foot_fit_mask
+
+    rng = np.random.default_rng(seed)
+    pmap, X, Y = _terrain()
+    mask = pmap.steppable & (rng.random(pmap.steppable.shape) > 0.02)  # pepper: small holes everywhere
+    fit = foot_fit_mask(mask, 0.12, 0.03, CELL, headings=4)
+    np.testing.assert_array_equal(fit, _brute_fit(mask, 0.12, 0.03, 4))
+    floor = (np.abs(X - 0.8) < 0.085) & (np.abs(Y) < 0.085)
+    assert pmap.steppable[floor].all() and not fit[floor].any()  # 16 cm of floor: no 24 cm foot
+    far = (np.abs(X - 0.8) > 0.4) & (np.abs(X - 1.3) > 0.2) & (X > 0.2) & (np.abs(Y) < 0.4)
+    assert fit[far].mean() > 0.5  # the pepper removes some, but the walkway mostly stays
+
+
+def test_steppable_mask_with_foot_fit_drops_a_small_floor_only():
+    """``SteppabilityConfig.fit_half_length``: the only cells it removes from the steppable mask of a
+    synthetic map with a 25 cm hole, 5 cm deep, are the hole's floor (the walkway is unchanged)."""
+    from perception.heightmap import SteppabilityConfig, steppable_mask
+
+    ny, nx = 60, 80
+    X, Y = np.meshgrid((np.arange(nx) + 0.5) * CELL, -0.6 + (np.arange(ny) + 0.5) * CELL)
+    hole = (np.abs(X - 0.8) < 0.125) & (np.abs(Y) < 0.125)
+    hm = HeightMap(np.where(hole, -0.05, 0.0), np.ones((ny, nx), np.int64), np.array([0.0, -0.6]), CELL)
+    plain, _ = steppable_mask(hm, (-0.25, 0.25), SteppabilityConfig())
+    fit = SteppabilityConfig(fit_half_length=0.12, fit_half_width=0.03)
+    fitted, _ = steppable_mask(hm, (-0.25, 0.25), fit)
+    assert plain[hole].any() and not fitted[hole].any()
+    np.testing.assert_array_equal(fitted[~hole], plain[~hole])
+    with pytest.raises(ValueError, match="fit_headings"):
+        SteppabilityConfig(fit_headings=0)

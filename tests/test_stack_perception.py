@@ -446,3 +446,29 @@ def test_perception_map_extent_and_offset_reach_the_planner():
     assert longer.extent == (2.0, 1.2) and longer.offset == (0.2, 0.0) and longer.shape == (60, 100)
     with pytest.raises(ValueError, match="extent"):
         PerceptionModule(StackConfig(perception=True, perception_map_extent=(0.0, 1.2)))
+
+
+def test_foot_fit_keeps_the_cell_fallback_out_of_a_hole_too_small_for_the_foot():
+    """``perception_foot_fit``: for a foothold in the middle of a 25 cm hole, 5 cm deep, the cell fallback
+    is a walkway cell (z = 0, outside the hole by the terrain's truth), not the hole's floor, whose 13 cm
+    of steppable cells hold no 24 cm foot; without it the fallback pins the floor."""
+    out = {}
+    for fit in (False, True):
+        perception = PerceptionModule(StackConfig(perception=True, foothold_footprint=0.12,
+                                                  perception_foot_fit=fit))
+        planner = perception.planner
+        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+        hm = pmap.height_map
+        X, Y = hm.centers()
+        hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y) < 0.125)
+        planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+        want = np.array([0.6, 0.01])
+        assert len(perception.footprint_candidates(want, 0.0, 0.12, radius=0.2)) == 0  # the fallback's case
+        out[fit] = perception.fallback_foothold(want, 0.0, 0.12, "cell")
+    assert out[False][2] == pytest.approx(-0.05)
+    in_hole = (abs(out[False][0] - 0.6) < 0.125) and (abs(out[False][1]) < 0.125)
+    assert in_hole
+    fh = out[True]
+    assert fh[2] == pytest.approx(0.0) and max(abs(fh[0] - 0.6), abs(fh[1])) > 0.125 + 0.06 - 1e-9
+    with pytest.raises(ValueError, match="foothold_footprint"):
+        StackConfig(perception=True, perception_foot_fit=True)
