@@ -66,7 +66,8 @@ class StackConfig:
     "offset": only the residual evaluated at the latest sample, ``Â[x;r] + B̂u + b̂``, as a constant ``b̂``
     over the horizon — the local fit is not extrapolated along the plan), ``offset_at_switch`` (with
     "offset", the first solve after a stance switch: "last_sample" the residual at the old stance's last
-    sample, an extrapolation; "none" no residual for that solve; see ``ResidualModule.residuals_for_mpc``).
+    sample, an extrapolation; "none" no residual for that solve; "hold" the offset of the last solve before
+    the switch, fitted and evaluated within the old stance; see ``ResidualModule.residuals_for_mpc``).
     ``touchdown_force_ramp`` (s; 0 = off, the report): for that long after each stance switch the force sent
     to the OSC moves linearly from the new stance foot's measured contact force at the switch to the MPC's
     planned force, and the planned moment from zero: a bumpless hand-over for the OSC's force objective.
@@ -278,10 +279,12 @@ class StackConfig:
                    "stance_force": STANCE_FORCE, "linearization": LINEARIZATION,
                    "model_variant": ("report", "full"), "solver": ("clarabel", "osqp"),
                    "first_stance": ("left", "right"), "residual_use": ("affine", "offset"),
-                   "offset_at_switch": ("last_sample", "none")}
+                   "offset_at_switch": ("last_sample", "none", "hold")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"StackConfig.{name}={getattr(self, name)!r}; choose one of {allowed}")
+        if self.offset_at_switch == "hold" and self.per_stance:
+            raise ValueError("offset_at_switch='hold' holds one offset for every mode: not with per_stance")
         for name in ("speed", "lateral_speed"):
             if not np.isfinite(getattr(self, name)):
                 raise ValueError(f"StackConfig.{name} must be finite (m/s)")
@@ -739,6 +742,7 @@ class ResidualModule:
         self.samples = 0
         self.last_z = None
         self.last_z_of = {}  # stance -> (z, u) of its latest sample: per_stance offsets are evaluated there
+        self.held = None  # the offsets of the last solve within a stance (offset_at_switch="hold")
 
     def _get(self, structure: str, stance: str):
         est = self.estimators[structure]
@@ -773,7 +777,9 @@ class ResidualModule:
         switch that sample is the old stance's (its foot, its force fading to zero), and the estimate, fitted
         on samples in which the foot did not move, extrapolates: offsets of 3-6 m/s² on the CoM
         acceleration in the first solve of every stance (flat ground, 0.5 m/s). ``offset_at_switch``:
-        ``"last_sample"`` uses it anyway (the tuned default), ``"none"`` gives no residual for that solve.
+        ``"last_sample"`` uses it anyway (the tuned default), ``"none"`` gives no residual for that solve,
+        ``"hold"`` the offsets of the last solve before the switch (evaluated at a sample within that stance;
+        not with ``per_stance``, whose rows are per mode).
         With ``per_stance`` each mode's estimator is evaluated at the latest sample of its own stance (zero
         before it has one): the other stance's fit, evaluated at this stance's sample, extrapolates across
         the feet and threw the robot 1.3 s after the take-over on flat ground. It still falls there, 3 s
@@ -781,15 +787,21 @@ class ResidualModule:
         g = self.config.residual_gain
         if self.config.residual_use == "offset":
             last = getattr(self, "last_z", None)
-            if last is None or (last[0] != stances[0] and self.config.offset_at_switch == "none"):
+            switch = last is not None and last[0] != stances[0]
+            if last is None or (switch and self.config.offset_at_switch == "none"):
                 return None
+            if switch and self.config.offset_at_switch == "hold" and self.held is not None:
+                return self.held
             offs = np.zeros((len(stances), 12))
             for k, s in enumerate(stances):
                 point = self.last_z_of.get(s) if self.config.per_stance else last[1:]
                 if point is not None:
                     a, b, c = self._get(self.config.residual_structure, s).estimate()
                     offs[k] = a @ point[0] + b @ point[1] + c
-            return (np.zeros((len(stances), 12, 15)), np.zeros((len(stances), 12, 5)), g * offs)
+            out = (np.zeros((len(stances), 12, 15)), np.zeros((len(stances), 12, 5)), g * offs)
+            if not switch:
+                self.held = out
+            return out
         est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
         return tuple(g * np.stack([e[k] for e in est]) for k in range(3))
 

@@ -166,8 +166,21 @@ def test_offset_residual_is_the_estimate_at_the_last_sample_of_the_same_stance(s
     residual.config = cfg_none
     assert residual.residuals_for_mpc(("right", "left", "right")) is None
     np.testing.assert_allclose(residual.residuals_for_mpc(("left", "right", "left"))[2], c_hat, atol=1e-12)
+    # "hold": the first solve after the switch gets the last within-stance solve's offset, not the estimate
+    # at the samples the old stance logged after it (its foot unloading)
+    residual.config = cfg.replace(offset_at_switch="hold")
+    held = residual.residuals_for_mpc(("left", "right", "left"))[2]
+    x2, r2, u2 = rng.standard_normal(12), rng.standard_normal(3), rng.standard_normal(5)
+    z2 = np.concatenate([x2, r2, u2, [1.0]])
+    residual.update(0.0, "left", x2, r2, u2, A @ z2[:15] + B @ u2 + b + true_W @ z2)
+    np.testing.assert_array_equal(residual.residuals_for_mpc(("right", "left", "right"))[2], held)
+    Ahat, Bhat, chat = residual._get(cfg.residual_structure, "right").estimate()
+    extrapolated = Ahat @ z2[:15] + Bhat @ u2 + chat  # what "last_sample" gives at this switch
+    assert np.abs(extrapolated - held[0]).max() > 1e-3
     with pytest.raises(ValueError, match="offset_at_switch"):
         StackConfig(offset_at_switch="zero")
+    with pytest.raises(ValueError, match="per_stance"):
+        StackConfig(offset_at_switch="hold", per_stance=True)
 
 
 def test_per_stance_offsets_are_each_stances_fit_at_its_own_latest_sample(short_run):
