@@ -779,7 +779,9 @@ class ResidualModule:
         acceleration in the first solve of every stance (flat ground, 0.5 m/s). ``offset_at_switch``:
         ``"last_sample"`` uses it anyway (the tuned default), ``"none"`` gives no residual for that solve,
         ``"hold"`` the offsets of the last solve before the switch (evaluated at a sample within that stance;
-        not with ``per_stance``, whose rows are per mode).
+        not with ``per_stance``, whose rows are per mode): at 0.5 m/s the first plan then costs what the
+        next does (ratio 1.01 against 12.3) and steps ahead, but at 1.0 m/s the walk wanders 0.47 m
+        sideways (0.06 m without), so it is an option.
         With ``per_stance`` each mode's estimator is evaluated at the latest sample of its own stance (zero
         before it has one): the other stance's fit, evaluated at this stance's sample, extrapolates across
         the feet and threw the robot 1.3 s after the take-over on flat ground. It still falls there, 3 s

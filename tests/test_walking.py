@@ -48,3 +48,39 @@ def test_walk_flat(speed, duration, overrides):
     assert abs(m["drift"]) < 0.5, m
     assert m["yaw"] < 0.2, m
     assert m["mpc_failures"] == 0, m
+
+
+@pytest.mark.slow
+def test_hold_offset_makes_each_stances_first_plan_its_own():
+    """``offset_at_switch``: with the residual extrapolated at the old stance's last sample ("last_sample")
+    the first MPC solve of a stance costs several times the next one and sends the swing foot behind the
+    stance foot; with the last within-stance offset held ("hold") the first plan costs about what the next
+    one does and steps ahead, as the next one does. Oracle: the stance's next solve, 20 ms later."""
+    from srbd.closed_loop import WALK_RESIDUALS, tracking_metrics
+    from srbd.stack import MODE_CODE
+
+    out = {}
+    for mode in ("last_sample", "hold"):
+        overrides = f"{WALK_STACK},{WALK_RESIDUALS},offset_at_switch={mode}"
+        cfg = stack_config(overrides, speed=0.5, residuals=True)
+        result, _, sim = simulate(cfg, 5.0)
+        sim.close()
+        assert not result.fell
+        L = result.log
+        ticks = np.flatnonzero((L["mpc_solved"] > 0) & (L["t"] >= cfg.start_time + 0.5))
+        ahead = {"first": [], "next": []}
+        for a, b in zip(ticks[:-1], ticks[1:]):
+            stance = L["mode"][b]
+            if stance != 0 and L["mode"][a] != stance and L["mode"][a] != 0:  # b: a stance's first solve
+                c = ticks[np.searchsorted(ticks, b) + 1] if b != ticks[-1] else None
+                if c is None or L["mode"][c] != stance:
+                    continue
+                foot = 0 if stance == MODE_CODE["left"] else 1
+                for key, k in (("first", b), ("next", c)):
+                    ahead[key].append(L["swing_target"][k, 0] - L["foot"][k, foot, 0])
+        out[mode] = (tracking_metrics(result, cfg.start_time)["mpc_switch_cost_ratio_median"],
+                     np.median(ahead["first"]), np.median(ahead["next"]))
+    ratio, first, following = out["last_sample"]
+    assert ratio > 5 and first < 0 < following, out  # the oracle can fail: the accident is there
+    ratio, first, following = out["hold"]
+    assert ratio < 2 and first > 0.1 and abs(first - following) < 0.05, out
