@@ -67,7 +67,9 @@ class StackConfig:
     over the horizon — the local fit is not extrapolated along the plan), ``offset_at_switch`` (with
     "offset", the first solve after a stance switch: "last_sample" the residual at the old stance's last
     sample, an extrapolation; "none" no residual for that solve; "hold" the offset of the last solve before
-    the switch, fitted and evaluated within the old stance; see ``ResidualModule.residuals_for_mpc``).
+    the switch, fitted and evaluated within the old stance; "stride" the offset of the first within-stance
+    solve of the same foot's previous stance, a stride earlier at about the same phase; see
+    ``ResidualModule.residuals_for_mpc``).
     ``touchdown_force_ramp`` (s; 0 = off, the report): for that long after each stance switch the force sent
     to the OSC moves linearly from the new stance foot's measured contact force at the switch to the MPC's
     planned force, and the planned moment from zero: a bumpless hand-over for the OSC's force objective.
@@ -279,12 +281,13 @@ class StackConfig:
                    "stance_force": STANCE_FORCE, "linearization": LINEARIZATION,
                    "model_variant": ("report", "full"), "solver": ("clarabel", "osqp"),
                    "first_stance": ("left", "right"), "residual_use": ("affine", "offset"),
-                   "offset_at_switch": ("last_sample", "none", "hold")}
+                   "offset_at_switch": ("last_sample", "none", "hold", "stride")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"StackConfig.{name}={getattr(self, name)!r}; choose one of {allowed}")
-        if self.offset_at_switch == "hold" and self.per_stance:
-            raise ValueError("offset_at_switch='hold' holds one offset for every mode: not with per_stance")
+        if self.offset_at_switch in ("hold", "stride") and self.per_stance:
+            raise ValueError(f"offset_at_switch={self.offset_at_switch!r} holds one offset for every mode: "
+                             "not with per_stance")
         for name in ("speed", "lateral_speed"):
             if not np.isfinite(getattr(self, name)):
                 raise ValueError(f"StackConfig.{name} must be finite (m/s)")
@@ -743,6 +746,8 @@ class ResidualModule:
         self.last_z = None
         self.last_z_of = {}  # stance -> (z, u) of its latest sample: per_stance offsets are evaluated there
         self.held = None  # the offsets of the last solve within a stance (offset_at_switch="hold")
+        self.stride_prior = {}  # stance -> offsets of its last stance's first within-stance solve ("stride")
+        self._prior_stance = None
 
     def _get(self, structure: str, stance: str):
         est = self.estimators[structure]
@@ -781,7 +786,10 @@ class ResidualModule:
         ``"hold"`` the offsets of the last solve before the switch (evaluated at a sample within that stance;
         not with ``per_stance``, whose rows are per mode): at 0.5 m/s the first plan then costs what the
         next does (ratio 1.01 against 12.3) and steps ahead, but at 1.0 m/s the walk wanders 0.47 m
-        sideways (0.06 m without), so it is an option.
+        sideways (0.06 m without), so it is an option. ``"stride"``: the offsets of the first solve within
+        the same foot's previous stance (one MPC period after its switch; the gait is periodic and the
+        lateral residual changes sign with the stance foot, which ``"hold"`` carries across the switch);
+        no residual before that stance has had one.
         With ``per_stance`` each mode's estimator is evaluated at the latest sample of its own stance (zero
         before it has one): the other stance's fit, evaluated at this stance's sample, extrapolates across
         the feet and threw the robot 1.3 s after the take-over on flat ground. It still falls there, 3 s
@@ -794,6 +802,8 @@ class ResidualModule:
                 return None
             if switch and self.config.offset_at_switch == "hold" and self.held is not None:
                 return self.held
+            if switch and self.config.offset_at_switch == "stride":
+                return self.stride_prior.get(stances[0])
             offs = np.zeros((len(stances), 12))
             for k, s in enumerate(stances):
                 point = self.last_z_of.get(s) if self.config.per_stance else last[1:]
@@ -803,6 +813,9 @@ class ResidualModule:
             out = (np.zeros((len(stances), 12, 15)), np.zeros((len(stances), 12, 5)), g * offs)
             if not switch:
                 self.held = out
+                if self._prior_stance != stances[0]:  # the first solve within this stance
+                    self.stride_prior[stances[0]] = out
+                    self._prior_stance = stances[0]
             return out
         est = [self._get(self.config.residual_structure, s).estimate() for s in stances]
         return tuple(g * np.stack([e[k] for e in est]) for k in range(3))

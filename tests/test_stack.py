@@ -179,6 +179,25 @@ def test_offset_residual_is_the_estimate_at_the_last_sample_of_the_same_stance(s
     assert np.abs(extrapolated - held[0]).max() > 1e-3
     with pytest.raises(ValueError, match="offset_at_switch"):
         StackConfig(offset_at_switch="zero")
+    # "stride": the first within-stance offset of the same foot's previous stance; none before it had one
+    residual.config = cfg.replace(offset_at_switch="stride")
+    residual.reset()
+    solves = []
+    for k in range(40):
+        x, r, u = rng.standard_normal(12), rng.standard_normal(3), rng.standard_normal(5)
+        z = np.concatenate([x, r, u, [1.0]])
+        residual.update(0.0, "left", x, r, u, A @ z[:15] + B @ u + b + true_W @ z)
+        if k >= 20:  # the MPC's solves within the left stance
+            solves.append(residual.residuals_for_mpc(("left", "right", "left"))[2])
+    first_left = solves[0]
+    assert np.abs(solves[-1] - first_left).max() > 1e-3  # later solves differ: the prior is the first
+    assert residual.residuals_for_mpc(("right", "left", "right")) is None  # no right stance yet
+    for _ in range(5):
+        x, r, u = rng.standard_normal(12), rng.standard_normal(3), rng.standard_normal(5)
+        z = np.concatenate([x, r, u, [1.0]])
+        residual.update(0.0, "right", x, r, u, A @ z[:15] + B @ u + b + true_W @ z)
+        residual.residuals_for_mpc(("right", "left", "right"))
+    np.testing.assert_array_equal(residual.residuals_for_mpc(("left", "right", "left"))[2], first_left)
     with pytest.raises(ValueError, match="per_stance"):
         StackConfig(offset_at_switch="hold", per_stance=True)
 
