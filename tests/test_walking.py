@@ -51,18 +51,20 @@ def test_walk_flat(speed, duration, overrides):
 
 
 @pytest.mark.slow
-def test_hold_offset_makes_each_stances_first_plan_its_own():
+def test_held_offsets_make_each_stances_first_plan_its_own():
     """``offset_at_switch``: with the residual extrapolated at the old stance's last sample ("last_sample")
     the first MPC solve of a stance costs several times the next one and sends the swing foot behind the
-    stance foot; with the last within-stance offset held ("hold") the first plan costs about what the next
-    one does and steps ahead, as the next one does. Oracle: the stance's next solve, 20 ms later."""
+    stance foot; with the last within-stance offset held ("hold"), or the same foot's first within-stance
+    offset a stride earlier ("stride"), the first plan costs about what the next one does and steps ahead,
+    as the next one does. Oracle: the stance's next solve, 20 ms later. (Without
+    perception the default's first plan is consistent too: ratio 1.05 over these 5 s.)"""
     from srbd.closed_loop import WALK_RESIDUALS, tracking_metrics
     from srbd.stack import MODE_CODE
 
     out = {}
-    for mode in ("last_sample", "hold"):
+    for mode in ("last_sample", "hold", "stride"):
         overrides = f"{WALK_STACK},{WALK_RESIDUALS},offset_at_switch={mode}"
-        cfg = stack_config(overrides, speed=0.5, residuals=True)
+        cfg = stack_config(overrides, speed=0.5, residuals=True, perception=True)  # as the walk experiment
         result, _, sim = simulate(cfg, 5.0)
         sim.close()
         assert not result.fell
@@ -82,5 +84,6 @@ def test_hold_offset_makes_each_stances_first_plan_its_own():
                      np.median(ahead["first"]), np.median(ahead["next"]))
     ratio, first, following = out["last_sample"]
     assert ratio > 5 and first < 0 < following, out  # the oracle can fail: the accident is there
-    ratio, first, following = out["hold"]
-    assert ratio < 2 and first > 0.1 and abs(first - following) < 0.05, out
+    for mode in ("hold", "stride"):
+        ratio, first, following = out[mode]
+        assert ratio < 2 and first > 0.1 and abs(first - following) < 0.05, out
