@@ -787,9 +787,10 @@ class ResidualModule:
         not with ``per_stance``, whose rows are per mode): at 0.5 m/s the first plan then costs what the
         next does (ratio 1.01 against 12.3) and steps ahead, but at 1.0 m/s the walk wanders 0.47 m
         sideways (0.06 m without), so it is an option. ``"stride"``: the offsets of the first solve within
-        the same foot's previous stance (one MPC period after its switch; the gait is periodic and the
-        lateral residual changes sign with the stance foot, which ``"hold"`` carries across the switch);
-        no residual before that stance has had one.
+        the same foot's previous stance (one MPC period after its switch): the residual depends on the phase
+        of the stance (flat ground, 0.5 m/s: about −0.3 m/s² along x and +0.2 along z early in a stance,
+        about zero late in it, the same for both feet), and ``"hold"`` carries the late-stance one into
+        the new stance's start; no residual before that stance has had one.
         With ``per_stance`` each mode's estimator is evaluated at the latest sample of its own stance (zero
         before it has one): the other stance's fit, evaluated at this stance's sample, extrapolates across
         the feet and threw the robot 1.3 s after the take-over on flat ground. It still falls there, 3 s
