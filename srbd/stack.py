@@ -41,6 +41,7 @@ IMPACT_HANDLING = ("none", "downweight", "skip")
 STANCE_FORCE = ("jacobian", "track", "none")
 LINEARIZATION = ("nominal", "reference")
 MODE_CODE = {"double": 0, "left": 1, "right": -1}
+FOOT_HALF_WIDTH = 0.03  # m: the whole-foot checks' half width across the heading (the foot is a line)
 REACH_ACTIVE = 0.005  # m: a reach-box face this close to the planned foothold counts as active
 
 
@@ -503,7 +504,8 @@ class PerceptionModule:
             grid = HeightMapConfig(extent=tuple(config.perception_map_extent),
                                    offset=tuple(config.perception_map_offset))
             fit = config.foothold_footprint if config.perception_foot_fit else 0.0
-            steppability = SteppabilityConfig(fit_half_length=fit, fit_half_width=0.03 if fit else 0.0)
+            steppability = SteppabilityConfig(fit_half_length=fit,
+                                              fit_half_width=FOOT_HALF_WIDTH if fit else 0.0)
             self.planner = FootholdPlanner(FootholdPlannerConfig(height_map=grid, steppability=steppability))
         self.reset()
 
@@ -577,7 +579,7 @@ class PerceptionModule:
         if across_limit is not None:
             off = off[np.abs(off @ across) <= across_limit + 1e-9]
         ls = np.linspace(-half_length, half_length, 7)
-        ws = np.array([-0.03, 0.0, 0.03])
+        ws = np.array([-FOOT_HALF_WIDTH, 0.0, FOOT_HALF_WIDTH])
         foot = (ls[:, None, None] * along + ws[None, :, None] * across).reshape(-1, 2)  # (21, 2)
         flat = (np.asarray(xy, float)[:2] + off[:, None, :] + foot[None, :, :]).reshape(-1, 2)
         ok = self.planner.is_steppable(flat).reshape(len(off), -1)
@@ -701,7 +703,7 @@ class PerceptionModule:
         pmap = self.planner.map
         key = (round(float(yaw), 2), half_length)
         if self._masks_map is not pmap or self._masks_key != key:
-            self._masks = footstep_masks(pmap, half_length, 0.03, yaw)
+            self._masks = footstep_masks(pmap, half_length, FOOT_HALF_WIDTH, yaw)
             self._masks_map, self._masks_key = pmap, key
         return self._masks
 
