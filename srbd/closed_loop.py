@@ -47,8 +47,11 @@ WALK_STACK = (BEST_STACK + ",mpc__n_modes=3,mpc__reach_lower=-0.4;-0.08;-0.15,mp
               "mpc__q_diag=0;10;200;200;200;100;20;20;10;10;10;10")
 # How the online residual enters the MPC when walking: as an offset at the current sample (the report's
 # affine (Â, B̂, b̂) extrapolated over the horizon diverges within a few steps), translational rows only
-# (the ω rows mostly learn the OSC's own torque on the pelvis and the MPC then fights it).
-WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot"
+# (the ω rows mostly learn the OSC's own torque on the pelvis and the MPC then fights it); the first solve
+# of each stance takes the same foot's first within-stance offset a stride earlier (the estimate at the
+# old stance's unloading foot extrapolates: that plan cost 12 times the next one and stepped 0.23 m behind
+# the stance foot; with "stride" the lateral push survived at every phase rose from 25 N to 100 N).
+WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch=stride"
 # Terrain (issue 11, steps and potholes with perception): the CoM height reference ramps from the lift-off
 # ground over 0.3 s after a switch (MPC and OSC; a 5 cm step in it at the switch set off a vertical bounce
 # and the fall), the swing target's ground height from the map at the MPC's optimized foothold (it was
