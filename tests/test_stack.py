@@ -445,8 +445,10 @@ def test_step_timing_advance_in_closed_loop_plans_to_the_advanced_touchdown():
     lands early (the FSM's "early" touchdowns)."""
     from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK, make_sim
 
-    cfg = stack_config(WALK_STACK + "," + WALK_RESIDUALS + ",step_timing_advance=0.02", speed=0.5,
-                       residuals=True)
+    # the residual handling step timing was built and measured with (before the twelfth session's "stride",
+    # which takes the 60 N push without an early touchdown)
+    overrides = WALK_STACK + "," + WALK_RESIDUALS + ",offset_at_switch=last_sample,step_timing_advance=0.02"
+    cfg = stack_config(overrides, speed=0.5, residuals=True)
     stack = ControllerStack(cfg)
     checked = []
     update = stack.mpc.update
