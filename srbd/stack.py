@@ -784,7 +784,7 @@ class ResidualModule:
         switch that sample is the old stance's (its foot, its force fading to zero), and the estimate, fitted
         on samples in which the foot did not move, extrapolates: offsets of 3-6 m/s² on the CoM
         acceleration in the first solve of every stance (flat ground, 0.5 m/s). ``offset_at_switch``:
-        ``"last_sample"`` uses it anyway (the tuned default), ``"none"`` gives no residual for that solve,
+        ``"last_sample"`` uses it anyway (the field's default), ``"none"`` gives no residual for that solve,
         ``"hold"`` the offsets of the last solve before the switch (evaluated at a sample within that stance;
         not with ``per_stance``, whose rows are per mode): at 0.5 m/s the first plan then costs what the
         next does (ratio 1.01 against 12.3) and steps ahead, but at 1.0 m/s the walk wanders 0.47 m
@@ -792,7 +792,7 @@ class ResidualModule:
         the same foot's previous stance (one MPC period after its switch): the residual depends on the phase
         of the stance (flat ground, 0.5 m/s: about −0.3 m/s² along x and +0.2 along z early in a stance,
         about zero late in it, the same for both feet), and ``"hold"`` carries the late-stance one into
-        the new stance's start; no residual before that stance has had one.
+        the new stance's start; no residual before that stance has had one (``WALK_RESIDUALS`` uses it).
         With ``per_stance`` each mode's estimator is evaluated at the latest sample of its own stance (zero
         before it has one): the other stance's fit, evaluated at this stance's sample, extrapolates across
         the feet and threw the robot 1.3 s after the take-over on flat ground. It still falls there, 3 s
