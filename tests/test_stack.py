@@ -147,11 +147,16 @@ def test_offset_residual_is_the_estimate_at_the_last_sample_of_the_same_stance(s
     rng = np.random.default_rng(3)
     A, B, b = residual.model.linearize("left")
     true_W = 0.1 * rng.standard_normal((12, 21))  # a known affine residual, as the estimator's regressors
-    for _ in range(60):
+
+    def feed(stance):
+        """One random sample of the synthetic system into the estimator; returns its (x, r, u)."""
         x, r, u = rng.standard_normal(12), rng.standard_normal(3), rng.standard_normal(5)
         z = np.concatenate([x, r, u, [1.0]])
-        xdot = A @ z[:15] + B @ u + b + true_W @ z
-        residual.update(0.0, "left", x, r, u, xdot)
+        residual.update(0.0, stance, x, r, u, A @ z[:15] + B @ u + b + true_W @ z)
+        return x, r, u
+
+    for _ in range(60):
+        x, r, u = feed("left")
     a_hat, b_hat, c_hat = residual.residuals_for_mpc(("left", "right", "left"))
     assert not a_hat.any() and not b_hat.any()  # an offset: no state or input dependence
     z_last = np.concatenate([x, r, u, [1.0]])
@@ -170,12 +175,10 @@ def test_offset_residual_is_the_estimate_at_the_last_sample_of_the_same_stance(s
     # at the samples the old stance logged after it (its foot unloading)
     residual.config = cfg.replace(offset_at_switch="hold")
     held = residual.residuals_for_mpc(("left", "right", "left"))[2]
-    x2, r2, u2 = rng.standard_normal(12), rng.standard_normal(3), rng.standard_normal(5)
-    z2 = np.concatenate([x2, r2, u2, [1.0]])
-    residual.update(0.0, "left", x2, r2, u2, A @ z2[:15] + B @ u2 + b + true_W @ z2)
+    x2, r2, u2 = feed("left")
     np.testing.assert_array_equal(residual.residuals_for_mpc(("right", "left", "right"))[2], held)
     Ahat, Bhat, chat = residual._get(cfg.residual_structure, "right").estimate()
-    extrapolated = Ahat @ z2[:15] + Bhat @ u2 + chat  # what "last_sample" gives at this switch
+    extrapolated = Ahat @ np.concatenate([x2, r2]) + Bhat @ u2 + chat  # "last_sample" at this switch
     assert np.abs(extrapolated - held[0]).max() > 1e-3
     with pytest.raises(ValueError, match="offset_at_switch"):
         StackConfig(offset_at_switch="zero")
@@ -184,18 +187,14 @@ def test_offset_residual_is_the_estimate_at_the_last_sample_of_the_same_stance(s
     residual.reset()
     solves = []
     for k in range(40):
-        x, r, u = rng.standard_normal(12), rng.standard_normal(3), rng.standard_normal(5)
-        z = np.concatenate([x, r, u, [1.0]])
-        residual.update(0.0, "left", x, r, u, A @ z[:15] + B @ u + b + true_W @ z)
+        feed("left")
         if k >= 20:  # the MPC's solves within the left stance
             solves.append(residual.residuals_for_mpc(("left", "right", "left"))[2])
     first_left = solves[0]
     assert np.abs(solves[-1] - first_left).max() > 1e-3  # later solves differ: the prior is the first
     assert residual.residuals_for_mpc(("right", "left", "right")) is None  # no right stance yet
     for _ in range(5):
-        x, r, u = rng.standard_normal(12), rng.standard_normal(3), rng.standard_normal(5)
-        z = np.concatenate([x, r, u, [1.0]])
-        residual.update(0.0, "right", x, r, u, A @ z[:15] + B @ u + b + true_W @ z)
+        feed("right")
         residual.residuals_for_mpc(("right", "left", "right"))
     np.testing.assert_array_equal(residual.residuals_for_mpc(("left", "right", "left"))[2], first_left)
     with pytest.raises(ValueError, match="per_stance"):

@@ -71,12 +71,10 @@ def test_held_offsets_make_each_stances_first_plan_its_own():
         L = result.log
         ticks = np.flatnonzero((L["mpc_solved"] > 0) & (L["t"] >= cfg.start_time + 0.5))
         ahead = {"first": [], "next": []}
-        for a, b in zip(ticks[:-1], ticks[1:]):
+        for a, b, c in zip(ticks[:-2], ticks[1:-1], ticks[2:]):  # consecutive solves
             stance = L["mode"][b]
-            if stance != 0 and L["mode"][a] != stance and L["mode"][a] != 0:  # b: a stance's first solve
-                c = ticks[np.searchsorted(ticks, b) + 1] if b != ticks[-1] else None
-                if c is None or L["mode"][c] != stance:
-                    continue
+            # b: a stance's first solve after single stance, c: its next one
+            if stance != 0 and L["mode"][a] not in (stance, 0) and L["mode"][c] == stance:
                 foot = 0 if stance == MODE_CODE["left"] else 1
                 for key, k in (("first", b), ("next", c)):
                     ahead[key].append(L["swing_target"][k, 0] - L["foot"][k, foot, 0])
