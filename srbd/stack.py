@@ -84,7 +84,10 @@ class StackConfig:
     body, too little for a whole foot a backward step away: ``WALK_TERRAIN`` keeps 0.8 m),
     ``perception_foot_fit`` (only cells under a whole foot, ``foothold_footprint`` along and ±3 cm across,
     that fits on the steppable region at one of four headings stay steppable: a pothole's floor too small
-    for the foot is then not a fallback foothold; ``perception.heightmap.foot_fit_mask``).
+    for the foot is then not a fallback foothold; ``perception.heightmap.foot_fit_mask``),
+    ``perception_foot_radius`` (m: the steppable region is eroded by a disc of this radius, so every
+    steppable cell is at least this far from a rim, a hazard or the map's edge;
+    ``perception.heightmap.SteppabilityConfig.foot_radius``, whose default it is).
     Start-up: ``standing_time`` (s of double-support standing), ``weight_shift_time`` (s moving the CoM over
     the first stance foot), ``shift_fraction`` (0: stay at the middle, 1: over the foot), ``first_stance``.
     Low level: ``stance_force`` ("jacobian": the report's ``τ = −Jᵀf`` on the stance leg; "track": force
@@ -216,6 +219,7 @@ class StackConfig:
     perception_map_extent: tuple[float, float] = (1.6, 1.2)
     perception_map_offset: tuple[float, float] = (0.4, 0.0)
     perception_foot_fit: bool = False
+    perception_foot_radius: float = 0.06
     standing_time: float = 0.3
     weight_shift_time: float = 0.8
     shift_fraction: float = 0.7
@@ -304,6 +308,8 @@ class StackConfig:
             raise ValueError(f"ridge must be >= 0, got {self.ridge}")
         if not (np.isfinite(self.residual_gain) and self.residual_gain >= 0):
             raise ValueError(f"residual_gain must be >= 0, got {self.residual_gain}")
+        if not (np.isfinite(self.perception_foot_radius) and self.perception_foot_radius >= 0):
+            raise ValueError(f"perception_foot_radius must be >= 0 m, got {self.perception_foot_radius}")
         if self.perception_foot_fit and not self.foothold_footprint > 0:
             raise ValueError("perception_foot_fit needs foothold_footprint > 0 (the foot it fits)")
         if not (self.perception_rate > 0 and np.isfinite(self.perception_rate)):
@@ -504,7 +510,8 @@ class PerceptionModule:
             grid = HeightMapConfig(extent=tuple(config.perception_map_extent),
                                    offset=tuple(config.perception_map_offset))
             fit = config.foothold_footprint if config.perception_foot_fit else 0.0
-            steppability = SteppabilityConfig(fit_half_length=fit,
+            steppability = SteppabilityConfig(foot_radius=config.perception_foot_radius,
+                                              fit_half_length=fit,
                                               fit_half_width=FOOT_HALF_WIDTH if fit else 0.0)
             self.planner = FootholdPlanner(FootholdPlannerConfig(height_map=grid, steppability=steppability))
         self.reset()

@@ -448,6 +448,31 @@ def test_perception_map_extent_and_offset_reach_the_planner():
         PerceptionModule(StackConfig(perception=True, perception_map_extent=(0.0, 1.2)))
 
 
+def test_perception_foot_radius_keeps_every_steppable_cell_that_far_from_a_rim():
+    """``perception_foot_radius`` is the steppability erosion radius (default ``SteppabilityConfig``'s): on a
+    walkway with a 25 cm hole, 5 cm deep, no walkway cell nearer the hole's rim than the radius is
+    steppable, and every one farther than the radius and a cell and a half (the Sobel stencil's reach),
+    away from the rim and the map's edge, is."""
+    from perception.heightmap import SteppabilityConfig
+
+    assert StackConfig().perception_foot_radius == SteppabilityConfig().foot_radius
+    for radius in (0.06, 0.10):
+        planner = PerceptionModule(StackConfig(perception=True, perception_foot_radius=radius)).planner
+        assert planner.config.steppability.foot_radius == radius
+        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+        hm = pmap.height_map
+        X, Y = hm.centers()
+        hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y) < 0.125)
+        steppable = planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach).steppable
+        from_rim = np.hypot(np.maximum(np.abs(X - 0.6) - 0.125, 0), np.maximum(np.abs(Y) - 0.125, 0))
+        from_edge = np.minimum.reduce([X - X.min(), X.max() - X, Y - Y.min(), Y.max() - Y])
+        walkway = ~hole & (from_edge > radius + 1.5 * hm.cell_size)
+        assert not steppable[walkway & (from_rim < radius)].any()
+        assert steppable[walkway & (from_rim > radius + 1.5 * hm.cell_size)].all()
+    with pytest.raises(ValueError, match="perception_foot_radius"):
+        StackConfig(perception_foot_radius=-0.01)
+
+
 def test_foot_fit_keeps_the_cell_fallback_out_of_a_hole_too_small_for_the_foot():
     """``perception_foot_fit``: for a foothold in the middle of a 25 cm hole, 5 cm deep, the cell fallback
     is a walkway cell (z = 0, outside the hole by the terrain's truth), not the hole's floor, whose 13 cm
