@@ -146,8 +146,9 @@ class StackConfig:
     ``footstep_region`` (m; > 0: instead of pins, boxes of safe foot centres of at most this half-size
     round the planned footholds, inside which the MPC places them; 0 = pins),
     ``lane_offsets`` (m, perception: candidate lateral offsets of the reference path; () = off): at every
-    map update the path moves to the offset whose two foot lines (± the nominal half step width,
-    ± ``lane_clearance`` m) stay free of obstacles furthest ahead of the CoM (``lane_obstacles``:
+    map update the path moves to the offset whose two foot lines (± ``lane_half_width`` m, 0 = half the
+    standing pose's foot separation, 0.135 m, ± ``lane_clearance`` m) stay free of obstacles furthest
+    ahead of the CoM (``lane_obstacles``:
     ``"not_steppable"`` cells, or the terrain's ``"hazard"`` cells, without the foot-disc erosion that also
     marks the map's edge, and then a foot line off the map is not clear; up to
     ``lane_lookahead`` m; ties to the offset nearest to 0 and to the current one; another lane must be
@@ -251,6 +252,7 @@ class StackConfig:
     footstep_along_scale: float = 1.0
     footstep_region: float = 0.0
     lane_offsets: tuple[float, ...] = ()
+    lane_half_width: float = 0.0
     lane_lookahead: float = 1.0
     lane_rate: float = 0.2
     lane_clearance: float = 0.06
@@ -365,6 +367,9 @@ class StackConfig:
                              f"{self.lane_obstacles!r}")
         if self.lane_planner not in ("offsets", "path"):
             raise ValueError(f"lane_planner must be 'offsets' or 'path', got {self.lane_planner!r}")
+        if not (np.isfinite(self.lane_half_width) and self.lane_half_width >= 0):
+            raise ValueError(f"lane_half_width must be >= 0 m (0: the standing pose's), got "
+                             f"{self.lane_half_width}")
         for name in ("lane_center_weight", "lane_block_cost", "lane_preview"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -915,8 +920,10 @@ class ControllerStack:
         self.config = config
         self.cassie = load_cassie() if cassie is None else cassie
         self.params = SrbdParams.from_cassie(self.cassie)
-        # half the nominal step width (m): each lane's foot lines lie this far either side of it
-        self.lane_half_width = 0.5 * abs(float(self.params.feet[0, 1] - self.params.feet[1, 1]))
+        # each lane's foot lines lie this far (m) either side of it: by default half the standing pose's
+        # foot separation (0.135 m), though walking at 0.5 m/s the feet land 0.074 m either side of the CoM
+        self.lane_half_width = (config.lane_half_width if config.lane_half_width > 0
+                                else 0.5 * abs(float(self.params.feet[0, 1] - self.params.feet[1, 1])))
         self.model = SrbdModel(self.params)  # the report's nominal model: estimator labels
         self.mpc_model = SrbdModel(self.params, variant=config.model_variant)
         osc_cfg = OscConfig(stance_force=config.stance_force, w_force=config.w_force,

@@ -61,6 +61,41 @@ def test_safe_region_with_side_filter():
     assert sided.distance >= plain.distance
 
 
+def test_lane_half_width_sets_the_foot_lines_the_lane_choice_clears():
+    """``lane_half_width``: a 25 cm hole centred 3 cm off the path blocks, with the standing pose's foot
+    lines (± 0.135 m) and 6 cm of clearance, every lane within ± 0.3 m; with the feet where they land
+    when walking (± 0.074 m) and 3 cm, the -0.3 m lane is clear, by brute force over the map's cells, and
+    chosen."""
+    from srbd.stack import ControllerStack
+
+    offsets = (0.0, 0.15, -0.15, 0.3, -0.3)
+    chosen = {}
+    for half, clearance in ((0.0, 0.06), (0.074, 0.03)):
+        stack = ControllerStack(StackConfig(perception=True, lane_offsets=offsets, lane_half_width=half,
+                                            lane_clearance=clearance))
+        stack.home = np.array([0.0, 0.0])
+        planner = stack.perception.planner
+        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+        hm = pmap.height_map
+        X, Y = hm.centers()
+        hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y - 0.03) < 0.125)
+        pmap = planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+        blocked = hm.known & ~pmap.steppable & (X >= -0.1) & (X <= stack.config.lane_lookahead)
+        lines = half if half > 0 else 0.5 * abs(stack.params.feet[0, 1] - stack.params.feet[1, 1])
+        assert stack.lane_half_width == pytest.approx(lines)
+
+        def free(off, lines=lines, clearance=clearance, blocked=blocked, Y=Y):
+            return not blocked[(np.abs(Y - (off + lines)) <= clearance)
+                               | (np.abs(Y - (off - lines)) <= clearance)].any()
+
+        chosen[half] = (stack.choose_lane(stack.config.start_time, np.array([0.0, 0.0])),
+                        [o for o in offsets if free(o)])
+    assert chosen[0.0][1] == []  # the standing pose's lines: no clear lane
+    assert chosen[0.074] == (-0.3, [-0.3])
+    with pytest.raises(ValueError, match="lane_half_width"):
+        StackConfig(lane_half_width=-0.1)
+
+
 @pytest.mark.parametrize("obstacles", ["not_steppable", "hazard"])
 def test_lane_choice_clears_both_foot_lines(obstacles):
     """``lane_offsets``: with a hole on the left foot's line ahead, the path moves to the offset nearest to 0
