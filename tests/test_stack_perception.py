@@ -6,6 +6,17 @@ import pytest
 from srbd.stack import PerceptionModule, StackConfig
 
 
+def _publish_hole(planner, hole_y: float):
+    """Publish on ``planner`` a map of flat ground (z = 0) round (0.5, 0) with one 25 cm square hole, 5 cm
+    deep, centred at (0.6, ``hole_y``); returns the published map, its cell centres X, Y and the hole's
+    cells."""
+    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y - hole_y) < 0.125)
+    return planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach), X, Y, hole
+
+
 @pytest.fixture(scope="module")
 def sim():
     from sim import CassieSim
@@ -41,11 +52,8 @@ def test_safe_region_with_side_filter():
 
     perception = PerceptionModule(StackConfig(perception=True))
     planner = perception.planner
-    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+    pmap, X, Y, hole = _publish_hole(planner, 0.0)
     hm = pmap.height_map
-    X, Y = hm.centers()
-    raw = np.where((np.abs(X - 0.6) < 0.125) & (np.abs(Y - 0.0) < 0.125), -0.05, 0.0)
-    pmap = planner._publish(raw, hm.counts, hm.origin, pmap.reach)
     mask = safe_centre_mask(pmap, 0.12, 0.03, 0.0)
     want = np.array([0.6, -0.05])  # a right foot in the middle of the hole's floor (too small for the foot)
     stance_left = np.array([0.45, 0.13])
@@ -75,11 +83,8 @@ def test_lane_half_width_sets_the_foot_lines_the_lane_choice_clears():
                                             lane_clearance=clearance))
         stack.home = np.array([0.0, 0.0])
         planner = stack.perception.planner
-        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+        pmap, X, Y, hole = _publish_hole(planner, 0.03)
         hm = pmap.height_map
-        X, Y = hm.centers()
-        hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y - 0.03) < 0.125)
-        pmap = planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
         blocked = hm.known & ~pmap.steppable & (X >= -0.1) & (X <= stack.config.lane_lookahead)
         lines = half if half > 0 else 0.5 * abs(stack.params.feet[0, 1] - stack.params.feet[1, 1])
         assert stack.lane_half_width == pytest.approx(lines)
@@ -109,11 +114,8 @@ def test_lane_choice_clears_both_foot_lines(obstacles):
                                         lane_obstacles=obstacles))
     stack.home = np.array([0.0, 0.0])
     planner = stack.perception.planner
-    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+    pmap, X, Y, hole = _publish_hole(planner, 0.12)
     hm = pmap.height_map
-    X, Y = hm.centers()
-    hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y - 0.12) < 0.125)
-    pmap = planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
     t0 = stack.config.start_time
     d = stack.choose_lane(t0, np.array([0.0, 0.0]))
     half = 0.5 * abs(stack.params.feet[0, 1] - stack.params.feet[1, 1])
@@ -246,11 +248,7 @@ def test_footstep_plan_pins_or_boxes_the_planned_footholds():
         stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12, footstep_plan=3,
                                             **fields))  # (speed 0: the third step's nominal is the first's)
         planner = stack.perception.planner
-        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
-        hm = pmap.height_map
-        X, Y = hm.centers()
-        hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y + 0.1) < 0.125)
-        planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+        _publish_hole(planner, -0.1)
         return stack
 
     calls = []
@@ -314,11 +312,7 @@ def test_inward_weight_moves_the_foot_out_of_a_hole_away_from_the_stance_foot(we
     stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
                                         foothold_search_radius=0.3, foothold_inward_weight=weight))
     planner = stack.perception.planner
-    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
-    hm = pmap.height_map
-    X, Y = hm.centers()
-    hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y + 0.1) < 0.125)  # y from -0.225 to 0.025
-    pmap = planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+    _publish_hole(planner, -0.1)  # y from -0.225 to 0.025
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
     pinned = []
 
@@ -494,11 +488,9 @@ def test_perception_foot_radius_keeps_every_steppable_cell_that_far_from_a_rim()
     for radius in (0.06, 0.10):
         planner = PerceptionModule(StackConfig(perception=True, perception_foot_radius=radius)).planner
         assert planner.config.steppability.foot_radius == radius
-        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+        pmap, X, Y, hole = _publish_hole(planner, 0.0)
         hm = pmap.height_map
-        X, Y = hm.centers()
-        hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y) < 0.125)
-        steppable = planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach).steppable
+        steppable = pmap.steppable
         from_rim = np.hypot(np.maximum(np.abs(X - 0.6) - 0.125, 0), np.maximum(np.abs(Y) - 0.125, 0))
         from_edge = np.minimum.reduce([X - X.min(), X.max() - X, Y - Y.min(), Y.max() - Y])
         walkway = ~hole & (from_edge > radius + 1.5 * hm.cell_size)
@@ -517,11 +509,7 @@ def test_foot_fit_keeps_the_cell_fallback_out_of_a_hole_too_small_for_the_foot()
         perception = PerceptionModule(StackConfig(perception=True, foothold_footprint=0.12,
                                                   perception_foot_fit=fit))
         planner = perception.planner
-        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
-        hm = pmap.height_map
-        X, Y = hm.centers()
-        hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y) < 0.125)
-        planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+        _publish_hole(planner, 0.0)
         want = np.array([0.6, 0.01])
         assert len(perception.footprint_candidates(want, 0.0, 0.12, radius=0.2)) == 0  # the fallback's case
         out[fit] = perception.fallback_foothold(want, 0.0, 0.12, "cell")
