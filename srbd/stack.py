@@ -310,8 +310,6 @@ class StackConfig:
             raise ValueError(f"ridge must be >= 0, got {self.ridge}")
         if not (np.isfinite(self.residual_gain) and self.residual_gain >= 0):
             raise ValueError(f"residual_gain must be >= 0, got {self.residual_gain}")
-        if not (np.isfinite(self.perception_foot_radius) and self.perception_foot_radius >= 0):
-            raise ValueError(f"perception_foot_radius must be >= 0 m, got {self.perception_foot_radius}")
         if self.perception_foot_fit and not self.foothold_footprint > 0:
             raise ValueError("perception_foot_fit needs foothold_footprint > 0 (the foot it fits)")
         if not (self.perception_rate > 0 and np.isfinite(self.perception_rate)):
@@ -367,10 +365,8 @@ class StackConfig:
                              f"{self.lane_obstacles!r}")
         if self.lane_planner not in ("offsets", "path"):
             raise ValueError(f"lane_planner must be 'offsets' or 'path', got {self.lane_planner!r}")
-        if not (np.isfinite(self.lane_half_width) and self.lane_half_width >= 0):
-            raise ValueError(f"lane_half_width must be >= 0 m (0: the standing pose's), got "
-                             f"{self.lane_half_width}")
-        for name in ("lane_center_weight", "lane_block_cost", "lane_preview"):
+        for name in ("lane_center_weight", "lane_block_cost", "lane_preview", "lane_half_width",
+                     "perception_foot_radius"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not (np.isfinite(self.lane_walkway) and self.lane_walkway > 0):
