@@ -11,7 +11,9 @@ Per tick (``sim.logging.TickLogger`` chunks under ``log_dir``, interrupt-safe; a
   this one (predict, then add: out of sample);
 * ``u_cmd`` (5) the MPC input commanded, ``u_osc`` (5) the wrench sent to the OSC (``u_cmd`` unless
   ``touchdown_force_ramp`` blends it after a switch; zero in double support), ``xdes`` (12) the MPC plan's
-  state now, ``xref`` (12) the reference (desired) state of the MPC cost now, ``swing_target`` (3),
+  state now, ``xref`` (12) the reference path's state now (the lane offset in y, but
+  before the MPC's ``lateral_error_limit`` clip and without the sideways velocities of a lane change and
+  of ``lateral_return_speed``, which the MPC gets on top), ``swing_target`` (3),
   ``mpc_solved`` (a solve happened this tick), ``mpc_ok``, ``mpc_solve_time`` (s), ``mpc_cost`` (the followed
   plan's cost at a successful solve, else 0), ``tau`` (10) applied,
   ``clipped`` (torques clipped by the sim).
