@@ -53,7 +53,8 @@ WALK_STACK = (BEST_STACK + ",mpc__n_modes=3,mpc__reach_lower=-0.4;-0.08;-0.15,mp
 # of each stance takes the same foot's first within-stance offset a stride earlier (the estimate at the
 # old stance's unloading foot extrapolates: that plan cost 12 times the next one and stepped 0.23 m behind
 # the stance foot; with "stride" a 100 N lateral push survives at every phase of the stride, which it did
-# not before; 50 N at one phase falls with either on one of two machines).
+# not before; 50 N at one phase, t = 5.6 s, falls with the old offset on both machines measured and with
+# "stride" on one of them).
 WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch=stride"
 # Terrain (issue 11, steps and potholes with perception): the CoM height reference ramps from the lift-off
 # ground over 0.3 s after a switch (MPC and OSC; a 5 cm step in it at the switch set off a vertical bounce
