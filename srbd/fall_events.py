@@ -11,7 +11,11 @@ of one that walks, the same length of exposure):
 - ``crossed_step``: a foothold less than ``crossed`` m (0.05) on its own side of the previous (stance) one;
 - ``unsteppable_foothold``: a foot landed on a cell perception's map did not call steppable;
 - ``late_touchdown``: a step longer than ``late`` s (0.4; the walking step is 0.33-0.35 s);
-- ``mpc_failure_streak``: ``streak`` (3) MPC solves in a row that failed (needs the per-tick log).
+- ``mpc_failure_streak``: ``streak`` (3) MPC solves in a row that failed (needs the per-tick log);
+- ``straddle``: two consecutive footholds with a hole between them: the ground somewhere on the segment
+  joining them, more than ``foot_clearance`` m (0.03) from either foot, lies more than ``straddle_depth`` m
+  (0.02) below the ground under the lower foot (needs the terrain: rebuilt from the run's ``config``,
+  ``terrain`` and ``terrain_seed``, as ``srbd.experiments.walk.make_terrain`` builds it).
 
 A fall is filed under its earliest event. The summary counts that, how many falls show each event, and how
 many walking runs show it (an event as common in the runs that walk says little about the falls).
@@ -27,21 +31,42 @@ from pathlib import Path
 
 import numpy as np
 
-EVENTS = ("wide_step", "crossed_step", "unsteppable_foothold", "late_touchdown", "mpc_failure_streak")
+EVENTS = ("wide_step", "crossed_step", "unsteppable_foothold", "late_touchdown", "mpc_failure_streak",
+          "straddle")
 
 
 @dataclass(frozen=True)
 class EventRules:
-    """Thresholds of the events: ``wide`` (m), ``crossed`` (m), ``late`` (s), ``streak`` (solves)."""
+    """Thresholds of the events: ``wide`` (m), ``crossed`` (m), ``late`` (s), ``streak`` (solves),
+    ``straddle_depth`` and ``foot_clearance`` (m)."""
 
     wide: float = 0.6
     crossed: float = 0.05
     late: float = 0.4
     streak: int = 3
+    straddle_depth: float = 0.02
+    foot_clearance: float = 0.03
 
     def __post_init__(self):
-        if not (self.wide > 0 and self.late > 0 and self.streak >= 1 and np.isfinite(self.crossed)):
-            raise ValueError(f"EventRules needs wide > 0, late > 0, streak >= 1, finite crossed: {self}")
+        if not (self.wide > 0 and self.late > 0 and self.streak >= 1 and np.isfinite(self.crossed)
+                and self.straddle_depth > 0 and self.foot_clearance >= 0):
+            raise ValueError("EventRules needs wide > 0, late > 0, streak >= 1, finite crossed, "
+                             f"straddle_depth > 0, foot_clearance >= 0: {self}")
+
+
+def straddles(terrain, a, b, rules: EventRules = EventRules(), samples: int = 41) -> bool:
+    """A hole lies between the footholds ``a`` and ``b`` (world xy, m) on ``terrain`` (``height(x, y)``):
+    the ground on the segment between them, beyond ``rules.foot_clearance`` of either foot, dips more than
+    ``rules.straddle_depth`` below the ground under the lower foot."""
+    a, b = np.asarray(a, float)[:2], np.asarray(b, float)[:2]
+    length = float(np.linalg.norm(b - a))
+    if length <= 2 * rules.foot_clearance:
+        return False
+    s = np.linspace(rules.foot_clearance / length, 1 - rules.foot_clearance / length, samples)
+    pts = a + s[:, None] * (b - a)
+    ground = np.asarray(terrain.height(pts[:, 0], pts[:, 1]))
+    feet = min(float(terrain.height(a[0], a[1])), float(terrain.height(b[0], b[1])))
+    return bool(ground.min() < feet - rules.straddle_depth)
 
 
 def failure_streak_times(t, solved, ok, streak: int) -> list[float]:
@@ -57,10 +82,11 @@ def failure_streak_times(t, solved, ok, streak: int) -> list[float]:
 
 
 def run_events(metrics: dict, log: dict | None = None, window: float = 5.0,
-               rules: EventRules = EventRules()) -> dict[str, float]:
-    """``{event: first time (s)}``, in time order, of one run from its ``walk.json`` ``metrics`` and optional
-    per-tick ``log`` (``sim.logging.read_log``): within ``window`` s before the fall, or the last ``window`` s
-    of a run that walks (the same exposure; ``np.inf`` for the whole run)."""
+               rules: EventRules = EventRules(), terrain=None) -> dict[str, float]:
+    """``{event: first time (s)}``, in time order, of one run from its ``walk.json`` ``metrics``, optional
+    per-tick ``log`` (``sim.logging.read_log``) and optional ``terrain`` (``sim.terrain.Terrain``; without
+    it no ``straddle``): within ``window`` s before the fall, or the last ``window`` s of a run that walks
+    (the same exposure; ``np.inf`` for the whole run)."""
     end = float(metrics["time_to_fall_s"]) if metrics["fell"] else float(metrics["duration_s"])
     start = end - window
     touchdowns = metrics["touchdown_log"]  # t, foot, landed x y z, target x y z, steppable, flat
@@ -79,12 +105,25 @@ def run_events(metrics: dict, log: dict | None = None, window: float = 5.0,
             events.setdefault("unsteppable_foothold", t)
         if t - float(prev[0]) > rules.late:
             events.setdefault("late_touchdown", t)
+        if terrain is not None and "straddle" not in events and straddles(terrain, prev[2:4], row[2:4],
+                                                                          rules):
+            events["straddle"] = t
     if log and "mpc_solved" in log:
         streaks = [s for s in failure_streak_times(log["t"], log["mpc_solved"], log["mpc_ok"], rules.streak)
                    if s >= start]
         if streaks:
             events["mpc_failure_streak"] = streaks[0]
     return dict(sorted(events.items(), key=lambda kv: kv[1]))
+
+
+def run_terrain(config: dict):
+    """The terrain a ``walk`` run walked on, rebuilt from its ``config`` (``terrain``, ``terrain_seed``), or
+    None when the config does not name one."""
+    if "terrain" not in config:
+        return None
+    from srbd.experiments.walk import make_terrain
+
+    return make_terrain(config["terrain"], config.get("terrain_seed", 0))
 
 
 def classify(run_dirs, window: float = 5.0, rules: EventRules = EventRules()) -> dict:
@@ -99,9 +138,10 @@ def classify(run_dirs, window: float = 5.0, rules: EventRules = EventRules()) ->
         if not path.is_file():  # an unfinished run, or not a walk output
             skipped.append(str(d))
             continue
-        metrics = json.loads(path.read_text())["metrics"]
+        record = json.loads(path.read_text())
+        metrics = record["metrics"]
         log = read_log(d / "log", ("t", "mpc_solved", "mpc_ok")) if (d / "log").is_dir() else None
-        events = run_events(metrics, log, window, rules)
+        events = run_events(metrics, log, window, rules, run_terrain(record.get("config", {})))
         runs[str(d)] = {"fell": bool(metrics["fell"]), "time_to_fall_s": metrics.get("time_to_fall_s"),
                         "terrain": metrics.get("terrain"), "has_log": bool(log), "events": events}
         if metrics["fell"]:

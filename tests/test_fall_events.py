@@ -5,7 +5,15 @@ import json
 import numpy as np
 import pytest
 
-from srbd.fall_events import EventRules, classify, failure_streak_times, main, run_events
+from srbd.fall_events import (
+    EventRules,
+    classify,
+    failure_streak_times,
+    main,
+    run_events,
+    run_terrain,
+    straddles,
+)
 
 
 def _touchdowns(n=16, period=0.33, width=0.2):
@@ -93,3 +101,36 @@ def test_classify_summarizes_falls_and_walks_and_skips_unfinished_runs(tmp_path,
         classify([unfinished])
     with pytest.raises(ValueError, match="EventRules"):
         EventRules(streak=0)
+
+
+def test_straddle_is_a_hole_between_consecutive_feet_on_the_run_terrain(tmp_path):
+    from sim.terrain import Terrain
+
+    # one 25 cm hole at (2, 0), 5 cm deep; the walkway at z = 0
+    hole = Terrain.potholes(holes=[(2.0, 0.0, 0.25, 0.25)])
+    assert straddles(hole, (2.0, 0.2), (2.05, -0.2))  # one foot each side of the hole
+    assert not straddles(hole, (2.0, 0.2), (2.05, 0.15))  # both on its left
+    assert not straddles(hole, (1.5, 0.07), (1.6, -0.07))  # before it
+    # feet 1.5 cm past two rims of a corner: the corner between them is within a foot's width of both
+    assert not straddles(hole, (2.14, 0.10), (2.10, 0.14))
+    assert straddles(hole, (2.14, 0.10), (2.10, 0.14), EventRules(foot_clearance=0.0))
+    assert not straddles(hole, (2.0, 0.15), (2.0, -0.15), EventRules(straddle_depth=0.06))  # deeper than it
+    # a step up lies between its feet too, but no lower than the lower foot: not a straddle
+    assert not straddles(Terrain.steps(), (0.9, 0.1), (1.3, -0.1))
+    rows = _touchdowns()
+    rows[6][2:4] = [2.0, -0.2]
+    rows[7][2:4] = [2.05, 0.2]
+    fell = {"fell": True, "time_to_fall_s": 6.0, "duration_s": 6.0, "touchdown_log": rows}
+    assert run_events(fell, None, terrain=hole) == {"straddle": pytest.approx(rows[7][0])}
+    assert run_events(fell, None) == {}  # no terrain, no straddle
+    # classify rebuilds the terrain from the run's config; a run without one gets none
+    d = tmp_path / "run"
+    d.mkdir()
+    seeded = run_terrain({"terrain": "potholes", "terrain_seed": 3})
+    rng = np.random.default_rng(3)
+    hx, hy = rng.uniform(1.0, 11.0, 6)[0], rng.uniform(-0.3, 0.3, 6)[0]
+    assert seeded.height(hx, hy) == pytest.approx(-0.05) and run_terrain({}) is None
+    rows[6][2:4], rows[7][2:4] = [hx, hy - 0.2], [hx + 0.05, hy + 0.2]
+    (d / "walk.json").write_text(json.dumps({"config": {"terrain": "potholes", "terrain_seed": 3},
+                                             "metrics": fell}))
+    assert classify([d])["runs"][str(d)]["events"] == {"straddle": pytest.approx(rows[7][0])}
