@@ -170,6 +170,11 @@ class StackConfig:
     at once; the lagging CoM otherwise built up a 0.5 m error that the MPC then corrected with a fall),
     ``lateral_return_speed`` (m/s; 0 = off): the MPC's lateral velocity reference gets (path y − CoM y) per
     second, clipped to ± this, a gentle return to the path that the carrot does not give,
+    ``lane_change_slowdown`` (with ``lane_offsets``; 1 = off): while the lane reference moves sideways the
+    reference path moves forward at this fraction of ``speed`` (its x is the integral of that, the MPC's
+    forward velocity reference the same): at 0.5 m/s and ``lane_rate`` 0.2 m/s a change of 0.45 m otherwise
+    takes 1.1 m of the walk, more than the 1 m look-ahead in which the hole was seen, and the feet
+    straddle it,
     ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned (or boxed) by perception whose re-plan is
     infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
     weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe
@@ -265,6 +270,7 @@ class StackConfig:
     lane_walkway: float = 0.9
     lateral_error_limit: float | None = None
     lateral_return_speed: float = 0.0
+    lane_change_slowdown: float = 1.0
     pin_reach_slack: float = 0.0
     reach_slack_free: bool = False
     step_timing_advance: float = 0.0
@@ -360,6 +366,10 @@ class StackConfig:
             raise ValueError(f"swing_down_speed must be > 0 m/s, got {self.swing_down_speed}")
         if not (np.isfinite(self.lateral_return_speed) and self.lateral_return_speed >= 0):
             raise ValueError(f"lateral_return_speed must be >= 0 m/s, got {self.lateral_return_speed}")
+        if not (np.isfinite(self.lane_change_slowdown) and 0 < self.lane_change_slowdown <= 1):
+            raise ValueError(f"lane_change_slowdown must be in (0, 1], got {self.lane_change_slowdown}")
+        if self.lane_change_slowdown != 1.0 and (not self.lane_offsets or self.lane_planner != "offsets"):
+            raise ValueError("lane_change_slowdown needs lane_offsets with lane_planner='offsets'")
         if self.lane_obstacles not in ("not_steppable", "hazard"):
             raise ValueError("lane_obstacles must be 'not_steppable' or 'hazard', got "
                              f"{self.lane_obstacles!r}")
@@ -960,6 +970,7 @@ class ControllerStack:
         self.lane_target = 0.0
         self.lane_offset = 0.0
         self.lane_velocity = 0.0  # m/s: the reference path's sideways speed while it changes lane
+        self._lane_progress = 0.0  # lane_change_slowdown: the reference path's forward travel (m)
         self._lane_time = None
         self.lane_changes = 0
         self._lane_counted = 0.0
@@ -991,7 +1002,14 @@ class ControllerStack:
         out = self.home + np.array([cfg.speed, cfg.lateral_speed]) * tau
         if cfg.lane_offsets:
             out[1] += self._advance_lane(t)
+        if cfg.lane_change_slowdown != 1.0:
+            out[0] = self.home[0] + self._lane_progress
         return out
+
+    def forward_speed(self) -> float:
+        """The reference path's forward speed now (m/s): ``speed``, times ``lane_change_slowdown`` while
+        the lane reference moves sideways."""
+        return self.config.speed * (self.config.lane_change_slowdown if self.lane_velocity else 1.0)
 
     def _mpc_reference(self, t: float, x) -> np.ndarray:
         """The reference CoM (x, y) given to the MPC: :meth:`reference_xy`, with y clipped to within
@@ -1014,6 +1032,11 @@ class ControllerStack:
     def _advance_lane(self, t: float) -> float:
         """The lane offset (m) at ``t``: towards the chosen lane at most ``lane_rate`` m/s."""
         if self._lane_time is not None and t > self._lane_time:
+            # the forward travel over the interval, at the speed its start had (lane_change_slowdown)
+            moving = abs(self.lane_target - self.lane_offset) > 1e-9
+            factor = self.config.lane_change_slowdown if moving else 1.0
+            start = self.config.start_time
+            self._lane_progress += self.config.speed * factor * max(t - max(self._lane_time, start), 0.0)
             step = self.config.lane_rate * (t - self._lane_time)
             self.lane_offset += float(np.clip(self.lane_target - self.lane_offset, -step, step))
             gap = self.lane_target - self.lane_offset
@@ -1275,7 +1298,8 @@ class ControllerStack:
             if self.perception.enabled:
                 ground = self.perception.height_fn(float(stance_foot[2]))
             reference = self._mpc_reference(t, obs.x)
-            velocity = (cfg.speed, cfg.lateral_speed + self.lane_velocity + self._return_velocity(t, obs.x))
+            velocity = (self.forward_speed(),
+                        cfg.lateral_speed + self.lane_velocity + self._return_velocity(t, obs.x))
 
             def replan(footholds=None, regions=None, soft_box=False):
                 """One MPC solve of this step, with the given foothold pins or boxes (``soft_box``: with

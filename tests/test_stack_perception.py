@@ -166,6 +166,43 @@ def test_lane_choice_clears_both_foot_lines(obstacles):
         StackConfig(lateral_return_speed=-0.1)
 
 
+def test_lane_change_slowdown_slows_the_reference_path_only_while_the_lane_moves():
+    """``lane_change_slowdown``: while the lane reference moves sideways (0.3 m at ``lane_rate`` 0.2 m/s:
+    1.5 s) the reference x advances at that fraction of ``speed`` and the MPC's forward velocity reference
+    is the same; afterwards both are ``speed`` again. The analytic travel: 0.5 · (0.5 · 1.5 + 0.5) m."""
+    from srbd.stack import ControllerStack
+
+    def stack(slowdown):
+        s = ControllerStack(StackConfig(speed=0.5, perception=True, lane_offsets=(0.0, 0.3), lane_rate=0.2,
+                                        lane_change_slowdown=slowdown))
+        s.home = np.array([0.0, 0.0])
+        return s
+
+    slow, plain = stack(0.5), stack(1.0)
+    t0 = slow.config.start_time
+    still = stack(0.5)
+    still.reference_xy(t0 - 0.2)
+    assert still.reference_xy(t0 - 0.1)[0] == 0.0  # before the take-over the path stands still
+    for s in (slow, plain):
+        s.reference_xy(t0)
+        s.lane_target = 0.3
+    speeds = []
+    for k in range(1, 41):  # the controller's queries, every 50 ms for 2 s
+        t = t0 + 0.05 * k
+        ref, ref_plain = slow.reference_xy(t), plain.reference_xy(t)
+        speeds.append(slow.forward_speed())
+        assert ref[1] == pytest.approx(ref_plain[1])  # the lane moves the same
+        assert ref_plain[0] == pytest.approx(0.5 * 0.05 * k)  # off: x = speed · t, as before
+    assert ref[1] == pytest.approx(0.3)
+    assert ref[0] == pytest.approx(0.5 * (0.5 * 1.5 + 0.5))
+    assert speeds[:29] == [0.25] * 29 and speeds[30:] == [0.5] * 10  # the lane arrives at t0 + 1.5 s
+    assert plain.forward_speed() == 0.5
+    with pytest.raises(ValueError, match="lane_change_slowdown"):
+        StackConfig(lane_change_slowdown=0.0)
+    with pytest.raises(ValueError, match="lane_change_slowdown needs lane_offsets"):
+        StackConfig(lane_change_slowdown=0.5)
+
+
 def test_best_support_fallback_on_a_strip_narrower_than_the_foot():
     """``footprint_best_support``: on a 30 cm steppable strip across the heading (deep, out-of-reach holes
     either side) no whole 24 cm foot fits. The strip's steppable cells (gradient and foot-disc erosion)
