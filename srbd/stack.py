@@ -1183,7 +1183,7 @@ class ControllerStack:
         xr[:2] = self.reference_xy(t)
         xr[2] = (self._ramped_ground(t, z) if mode != "double" else z) + self.height
         if t >= cfg.start_time:
-            xr[6:8] = (cfg.speed, cfg.lateral_speed)
+            xr[6:8] = (self.forward_speed(), cfg.lateral_speed)
         return xr
 
     def _ramped_ground(self, t: float, stance_z: float) -> float:
@@ -1391,7 +1391,8 @@ class ControllerStack:
         own = np.asarray(sol.footholds, float)[1:]
         horizon = 1 if cfg.footstep_nominal == "stride" else len(own)
         seq = [np.asarray(stance_foot, float)[:2], *own[:horizon, :2]]
-        stride = 2.0 * cfg.mpc.mode_duration * np.array([cfg.speed, cfg.lateral_speed + self.lane_velocity])
+        stride = 2.0 * cfg.mpc.mode_duration * np.array([self.forward_speed(),
+                                                          cfg.lateral_speed + self.lane_velocity])
         while len(seq) < cfg.footstep_plan + 1:
             seq.append(seq[-2] + stride)
         nominal = np.array(seq[1 : cfg.footstep_plan + 1])

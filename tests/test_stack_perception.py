@@ -195,8 +195,14 @@ def test_lane_change_slowdown_slows_the_reference_path_only_while_the_lane_moves
         assert ref_plain[0] == pytest.approx(0.5 * 0.05 * k)  # off: x = speed · t, as before
     assert ref[1] == pytest.approx(0.3)
     assert ref[0] == pytest.approx(0.5 * (0.5 * 1.5 + 0.5))
-    assert speeds[:29] == [0.25] * 29 and speeds[30:] == [0.5] * 10  # the lane arrives at t0 + 1.5 s
+    # the lane arrives at t0 + 1.5 s (query 30, whose own speed depends on the round-off of the arrival)
+    assert speeds[:29] == [0.25] * 29 and speeds[30:] == [0.5] * 10
     assert plain.forward_speed() == 0.5
+    # the logged reference state carries the same forward speed
+    slow.lane_target = 0.0  # a change back: slow again
+    for s in (slow, plain):
+        s.foot_centre = {"left": np.zeros(3), "right": np.zeros(3)}
+    assert slow.reference_state(t0 + 2.05)[6] == 0.25 and plain.reference_state(t0 + 2.05)[6] == 0.5
     with pytest.raises(ValueError, match="lane_change_slowdown"):
         StackConfig(lane_change_slowdown=0.0)
     with pytest.raises(ValueError, match="lane_change_slowdown needs lane_offsets"):
