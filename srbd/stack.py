@@ -1008,8 +1008,9 @@ class ControllerStack:
 
     def forward_speed(self) -> float:
         """The reference path's forward speed now (m/s): ``speed``, times ``lane_change_slowdown`` while
-        the lane reference moves sideways."""
-        return self.config.speed * (self.config.lane_change_slowdown if self.lane_velocity else 1.0)
+        the lane reference has not reached the chosen lane."""
+        moving = abs(self.lane_target - self.lane_offset) > 1e-9
+        return self.config.speed * (self.config.lane_change_slowdown if moving else 1.0)
 
     def _mpc_reference(self, t: float, x) -> np.ndarray:
         """The reference CoM (x, y) given to the MPC: :meth:`reference_xy`, with y clipped to within
@@ -1032,11 +1033,9 @@ class ControllerStack:
     def _advance_lane(self, t: float) -> float:
         """The lane offset (m) at ``t``: towards the chosen lane at most ``lane_rate`` m/s."""
         if self._lane_time is not None and t > self._lane_time:
-            # the forward travel over the interval, at the speed its start had (lane_change_slowdown)
-            moving = abs(self.lane_target - self.lane_offset) > 1e-9
-            factor = self.config.lane_change_slowdown if moving else 1.0
-            start = self.config.start_time
-            self._lane_progress += self.config.speed * factor * max(t - max(self._lane_time, start), 0.0)
+            if self.config.lane_change_slowdown != 1.0:  # the forward travel, at the interval start's speed
+                start = self.config.start_time
+                self._lane_progress += self.forward_speed() * max(t - max(self._lane_time, start), 0.0)
             step = self.config.lane_rate * (t - self._lane_time)
             self.lane_offset += float(np.clip(self.lane_target - self.lane_offset, -step, step))
             gap = self.lane_target - self.lane_offset
