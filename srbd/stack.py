@@ -175,6 +175,10 @@ class StackConfig:
     forward velocity reference the same): at 0.5 m/s and ``lane_rate`` 0.2 m/s a change of 0.45 m otherwise
     takes 1.1 m of the walk, more than the 1 m look-ahead in which the hole was seen, and the feet
     straddle it,
+    ``lane_sweep`` (with ``lane_offsets``; off): a lane's clearance is checked on the foot lines of the
+    change itself, from the current lane offset towards the lane at ``lane_rate`` m/s sideways per the
+    forward speed, instead of on the lane's own lines from the CoM on (a far lane clear of the hole was
+    chosen although the change towards it crossed the hole's lines, and the feet straddled it late),
     ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned (or boxed) by perception whose re-plan is
     infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
     weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe
@@ -271,6 +275,7 @@ class StackConfig:
     lateral_error_limit: float | None = None
     lateral_return_speed: float = 0.0
     lane_change_slowdown: float = 1.0
+    lane_sweep: bool = False
     pin_reach_slack: float = 0.0
     reach_slack_free: bool = False
     step_timing_advance: float = 0.0
@@ -370,6 +375,8 @@ class StackConfig:
             raise ValueError(f"lane_change_slowdown must be in (0, 1], got {self.lane_change_slowdown}")
         if self.lane_change_slowdown != 1.0 and (not self.lane_offsets or self.lane_planner != "offsets"):
             raise ValueError("lane_change_slowdown needs lane_offsets with lane_planner='offsets'")
+        if self.lane_sweep and (not self.lane_offsets or self.lane_planner != "offsets"):
+            raise ValueError("lane_sweep needs lane_offsets with lane_planner='offsets'")
         if self.lane_obstacles not in ("not_steppable", "hazard"):
             raise ValueError("lane_obstacles must be 'not_steppable' or 'hazard', got "
                              f"{self.lane_obstacles!r}")
@@ -1053,27 +1060,8 @@ class ControllerStack:
             return self.lane_target
         if cfg.lane_planner == "path":
             return self._plan_lane_path(t, com_xy, pmap)
-        hm = pmap.height_map
-        X, Y = hm.centers()
-        blocked = self._lane_obstacles(pmap)
-        ahead = (X >= com_xy[0] - 0.1) & (X <= com_xy[0] + cfg.lane_lookahead)
-        half = self.lane_half_width
-        base_y = self._path_y(t)
-        candidates = sorted(cfg.lane_offsets, key=lambda d: abs(d) + abs(d - self.lane_target))
-        # how far ahead each lane stays clear (capped at the look-ahead); the clearest wins, ties (within
-        # 5 cm) go to the lane nearest to 0 and to the current one
-        clear = []
-        y_lo, y_hi = float(Y.min()), float(Y.max())
-        reach = half + cfg.lane_clearance
-        for d in candidates:
-            off_map = base_y + d - reach < y_lo or base_y + d + reach > y_hi
-            if off_map and cfg.lane_obstacles == "hazard":  # (~steppable marks the map's edge itself)
-                clear.append(0.0)  # a foot line off the map: not seen, so not clear
-                continue
-            band = ahead & blocked & ((np.abs(Y - (base_y + d + half)) <= cfg.lane_clearance)
-                                      | (np.abs(Y - (base_y + d - half)) <= cfg.lane_clearance))
-            clear.append(min(float((X[band] - com_xy[0]).min()), cfg.lane_lookahead) if band.any()
-                         else cfg.lane_lookahead)
+        candidates, clear = self.lane_clearances(t, com_xy, pmap)
+        # the clearest lane wins, ties (within 5 cm) go to the lane nearest to 0 and to the current one
         best = max(clear)
         threshold = best - 0.05
         current = clear[candidates.index(self.lane_target)] if self.lane_target in candidates else None
@@ -1085,6 +1073,39 @@ class ControllerStack:
             self.lane_changes += 1
         self.lane_target = float(d)
         return self.lane_target
+
+    def lane_clearances(self, t: float, com_xy, pmap) -> tuple[list[float], list[float]]:
+        """The candidate lane offsets (m, in the order ``choose_lane`` breaks ties) and how far ahead of the
+        CoM (m, capped at ``lane_lookahead``) each one's foot lines stay clear of ``lane_obstacles`` on the
+        map snapshot ``pmap``; with ``lane_sweep`` the foot lines are those of the change itself, from the
+        current lane offset towards the candidate at ``lane_rate`` per the forward speed."""
+        cfg = self.config
+        X, Y = pmap.height_map.centers()
+        blocked = self._lane_obstacles(pmap)
+        ahead = (X >= com_xy[0] - 0.1) & (X <= com_xy[0] + cfg.lane_lookahead)
+        half = self.lane_half_width
+        base_y = self._path_y(t)
+        candidates = sorted(cfg.lane_offsets, key=lambda d: abs(d) + abs(d - self.lane_target))
+        forward = cfg.speed * cfg.lane_change_slowdown  # the path's forward speed while the lane moves
+        clear = []
+        y_lo, y_hi = float(Y.min()), float(Y.max())
+        reach = half + cfg.lane_clearance
+        for d in candidates:
+            off_map = base_y + d - reach < y_lo or base_y + d + reach > y_hi
+            if off_map and cfg.lane_obstacles == "hazard":  # (~steppable marks the map's edge itself)
+                clear.append(0.0)  # a foot line off the map: not seen, so not clear
+                continue
+            offset = d
+            if cfg.lane_sweep and forward > 1e-6:
+                # the lane reference reaches d after |gap| / lane_rate s, forward · that m ahead
+                gap = d - self.lane_offset
+                moved = np.clip(X - com_xy[0], 0.0, None) * (cfg.lane_rate / forward)
+                offset = self.lane_offset + np.sign(gap) * np.minimum(moved, abs(gap))
+            band = ahead & blocked & ((np.abs(Y - (base_y + offset + half)) <= cfg.lane_clearance)
+                                      | (np.abs(Y - (base_y + offset - half)) <= cfg.lane_clearance))
+            clear.append(min(float((X[band] - com_xy[0]).min()), cfg.lane_lookahead) if band.any()
+                         else cfg.lane_lookahead)
+        return candidates, clear
 
     def _path_y(self, t: float) -> float:
         """The reference path's y (m) at ``t``, before its lane offset."""

@@ -166,6 +166,57 @@ def test_lane_choice_clears_both_foot_lines(obstacles):
         StackConfig(lateral_return_speed=-0.1)
 
 
+def test_lane_sweep_checks_the_foot_lines_of_the_change_itself():
+    """``lane_sweep``: a lane's clearance is where the foot lines of the reference path's own change towards
+    it, traced by querying ``reference_xy`` as the controller does (0.5 m/s forward, 0.2 m/s sideways),
+    first meet a not-steppable cell (to within a cell); a far lane whose own lines are clear of a hole that
+    a change started too late crosses is then no clearer than staying, so the path stays."""
+    from srbd.stack import ControllerStack
+
+    offsets = (0.0, 0.15, 0.3)
+
+    def stack(sweep, com_x):
+        s = ControllerStack(StackConfig(speed=0.5, perception=True, lane_offsets=offsets, lane_rate=0.2,
+                                        lane_sweep=sweep))
+        s.home = np.array([com_x, 0.0])
+        return s
+
+    for com_x in (0.0, 0.2):
+        com = np.array([com_x, 0.0])
+        plain, swept = stack(False, com_x), stack(True, com_x)
+        pmap, X, Y, hole = _publish_hole(swept.perception.planner, -0.2)  # on the right foot's line
+        plain.perception.planner._map = pmap
+        t0 = swept.config.start_time
+        blocked = pmap.height_map.known & ~pmap.steppable
+        half, clearance = swept.lane_half_width, swept.config.lane_clearance
+        cands, clear = swept.lane_clearances(t0, com, pmap)
+        _, clear_plain = plain.lane_clearances(t0, com, pmap)
+        for d, c, c_plain in zip(cands, clear, clear_plain):
+            trace = stack(False, com_x)
+            trace.reference_xy(t0)
+            trace.lane_target = d
+            hit = None
+            for k in range(0, 201):  # every 10 ms, 5 mm of the walk
+                x, y = trace.reference_xy(t0 + 0.01 * k)
+                near = blocked & (np.abs(X - x) <= 0.01) & ((np.abs(Y - (y + half)) <= clearance)
+                                                            | (np.abs(Y - (y - half)) <= clearance))
+                if near.any():
+                    hit = x - com_x
+                    break
+            want = min(hit, swept.config.lane_lookahead) if hit is not None else swept.config.lane_lookahead
+            assert abs(c - want) <= 0.02  # a cell
+            assert c <= c_plain + 1e-9
+        # the far lane's own lines are clear; the change towards it clears the hole when it starts 0.6 m
+        # before the hole's centre, not 0.4 m before
+        assert clear_plain[cands.index(0.3)] == plain.config.lane_lookahead
+        in_time = com_x == 0.0
+        assert (clear[cands.index(0.3)] == swept.config.lane_lookahead) == in_time
+        assert plain.choose_lane(t0, com) == 0.3
+        assert swept.choose_lane(t0, com) == (0.3 if in_time else 0.0)
+    with pytest.raises(ValueError, match="lane_sweep needs lane_offsets"):
+        StackConfig(lane_sweep=True)
+
+
 def test_lane_change_slowdown_slows_the_reference_path_only_while_the_lane_moves():
     """``lane_change_slowdown``: while the lane reference moves sideways (0.3 m at ``lane_rate`` 0.2 m/s:
     1.5 s) the reference x advances at that fraction of ``speed`` and the MPC's forward velocity reference
