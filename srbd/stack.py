@@ -177,8 +177,9 @@ class StackConfig:
     straddle it,
     ``lane_sweep`` (with ``lane_offsets``; off): a lane's clearance is checked on the foot lines of the
     change itself, from the current lane offset towards the lane at ``lane_rate`` m/s sideways per the
-    forward speed, instead of on the lane's own lines from the CoM on (a far lane clear of the hole was
-    chosen although the change towards it crossed the hole's lines, and the feet straddled it late),
+    forward speed (at zero or backward speed, the lane's own lines), instead of on the lane's own lines from
+    the CoM on (a far lane clear of the hole was chosen although the change towards it crossed the hole's
+    lines, and the feet straddled it late),
     ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned (or boxed) by perception whose re-plan is
     infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
     weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe

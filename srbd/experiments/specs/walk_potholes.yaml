@@ -1,7 +1,8 @@
 # Walking over potholes with perception (srbd.experiments.walk, 0.5 m/s, the walk defaults plus the terrain
 # options, WALK_TERRAIN): six 25 x 25 cm holes, 5 cm deep, drawn from each terrain seed in |y| < 0.3 m of a
 # 2 m walkway; 20 s per run. Seeds 0-9 were the ones the terrain options were tuned on, 10-39 are held out
-# (10-19 since the third session, 20-39 since the fourth):
+# (10-19 since the third session, 20-39 since the fourth); the sixteenth session's map and look-ahead came
+# from a diagnosis of seeds 0-39 and 80-119 (40-79 held out; issue 11's note):
 #   python -m srbd.experiments.sweep walk_potholes --workers 2
 experiment: walk
 quick: false
