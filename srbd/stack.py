@@ -1014,10 +1014,11 @@ class ControllerStack:
             out[0] = self.home[0] + self._lane_progress
         return out
 
-    def forward_speed(self) -> float:
-        """The reference path's forward speed now (m/s): ``speed``, times ``lane_change_slowdown`` while
-        the lane reference has not reached the chosen lane."""
-        moving = abs(self.lane_target - self.lane_offset) > 1e-9
+    def forward_speed(self, moving: bool | None = None) -> float:
+        """The reference path's forward speed (m/s): ``speed``, times ``lane_change_slowdown`` while the
+        lane reference has not reached the chosen lane (now, or as ``moving`` says)."""
+        if moving is None:
+            moving = abs(self.lane_target - self.lane_offset) > 1e-9
         return self.config.speed * (self.config.lane_change_slowdown if moving else 1.0)
 
     def _mpc_reference(self, t: float, x) -> np.ndarray:
@@ -1087,7 +1088,7 @@ class ControllerStack:
         half = self.lane_half_width
         base_y = self._path_y(t)
         candidates = sorted(cfg.lane_offsets, key=lambda d: abs(d) + abs(d - self.lane_target))
-        forward = cfg.speed * cfg.lane_change_slowdown  # the path's forward speed while the lane moves
+        forward = self.forward_speed(moving=True)
         clear = []
         y_lo, y_hi = float(Y.min()), float(Y.max())
         reach = half + cfg.lane_clearance
