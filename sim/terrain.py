@@ -22,13 +22,16 @@ __all__ = ["Terrain"]
 @dataclasses.dataclass(frozen=True, eq=False)
 class Terrain:
     """Ground plane at ``plane_height`` plus boxes ``(x_min, x_max, y_min, y_max, z_top)`` (m), rows of
-    ``boxes`` (M, 5). ``name`` describes how it was made (saved with results)."""
+    ``boxes`` (M, 5). ``name`` describes how it was made (saved with results). ``holes`` (K, 4) records the
+    holes ``(x_min, x_max, y_min, y_max)`` (m) a factory cut (``potholes``) for analyses; the ground is the
+    boxes' alone."""
 
     plane_height: float = 0.0
     boxes: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 5)))
     name: str = "flat"
     friction: float = 1.0
     restitution: float = 0.0
+    holes: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 4)))
 
     def __post_init__(self):
         boxes = np.asarray(self.boxes, dtype=float).reshape(-1, 5)
@@ -43,6 +46,12 @@ class Terrain:
                              f"{self.restitution}")
         boxes.setflags(write=False)
         object.__setattr__(self, "boxes", boxes)
+        holes = np.asarray(self.holes, dtype=float).reshape(-1, 4)
+        if not np.all(np.isfinite(holes)) or np.any(holes[:, 1] <= holes[:, 0]) or np.any(
+                holes[:, 3] <= holes[:, 2]):
+            raise ValueError("Terrain holes need finite x_min < x_max and y_min < y_max")
+        holes.setflags(write=False)
+        object.__setattr__(self, "holes", holes)
 
     # ------------------------------------------------------------------ factories
     @classmethod
@@ -108,7 +117,8 @@ class Terrain:
             rects.append((xc - sx / 2, xc + sx / 2, yc - sy / 2, yc + sy / 2))
         boxes = [(*r, 0.0) for r in _complement(walkway, rects)]
         return cls(plane_height=-float(depth), boxes=np.array(boxes).reshape(-1, 5),
-                   name=f"potholes(depth={depth}, n={len(rects)}, seed={seed})", friction=friction)
+                   name=f"potholes(depth={depth}, n={len(rects)}, seed={seed})", friction=friction,
+                   holes=np.array(rects).reshape(-1, 4))
 
     @classmethod
     def random_blocks(
@@ -172,7 +182,7 @@ class Terrain:
     def describe(self) -> dict:
         """JSON-able description (saved with results)."""
         return {"name": self.name, "plane_height": self.plane_height, "boxes": self.boxes.tolist(),
-                "friction": self.friction, "restitution": self.restitution}
+                "friction": self.friction, "restitution": self.restitution, "holes": self.holes.tolist()}
 
 
 def _complement(region, rects) -> list[tuple[float, float, float, float]]:

@@ -1,0 +1,203 @@
+"""What a batch of ``walk`` runs on potholes shows: falls, footholds, hole passages and lanes (issue 11).
+
+``python -m srbd.batch_report RUN_DIR [RUN_DIR ...] [--against RUN_DIR ...] [--out report.json]``
+
+A run directory is a ``walk`` experiment's output (``walk.json`` and, if kept, the per-tick ``log``); a
+directory holding run directories (a batch) stands for all of them. For the batch this gives
+
+- the falls: how many, the 95 % Wilson interval of the rate and the terrain seeds that fell; with
+  ``--against`` (a second batch, the baseline), the baseline's and Fisher's exact test (two-sided) of the two;
+- the footholds on steppable cells (``walk.json``'s ``touchdown_log``): over every run and over the runs that
+  walk;
+- the hole passages: a hole is *passed* when at least one foothold lands within ``reach`` m (0.35) of its
+  centre along x; the passage is *straddled* when two consecutive footholds, at least one of them in it,
+  have that hole between them (``srbd.fall_events.straddles`` on a terrain with that hole alone), and is
+  *followed by a fall* when the run falls within ``after`` s (3) of the passage's last foothold. The holes
+  are the terrain's (``Terrain.holes``), rebuilt from each run's ``config``;
+- the lanes (needs the per-tick log): the share of the walking time (after the stack's start) the reference
+  path's lateral offset ``xref`` y, taken from its value at the start, sits within 1 cm of each lane
+  ``|offset|``, and between lanes (a change under way).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from srbd.fall_events import EventRules, run_terrain, straddles
+
+DEFAULT_EVENT_RULES = EventRules()
+
+
+@dataclass(frozen=True)
+class PassageRules:
+    """A passage is the footholds within ``reach`` m of a hole's centre along x; a fall within ``after`` s
+    of its last foothold follows it."""
+
+    reach: float = 0.35
+    after: float = 3.0
+
+    def __post_init__(self):
+        if not (self.reach > 0 and self.after > 0):
+            raise ValueError(f"PassageRules needs reach > 0 and after > 0: {self}")
+
+
+def hole_passages(terrain, touchdowns, fall_time: float | None, rules: PassageRules = PassageRules(),
+                  events: EventRules = DEFAULT_EVENT_RULES) -> list[dict]:
+    """One dict per hole of ``terrain`` (``Terrain.holes``) the run passed: ``hole`` (index), ``t`` (s, the
+    passage's last foothold), ``straddled`` and ``fall_follows`` (see the module docstring).
+    ``touchdowns``: ``walk.json``'s ``touchdown_log`` rows (t, foot, landed x y z, ...); ``fall_time`` (s) or
+    None for a run that walks."""
+    from sim.terrain import Terrain
+
+    if len(touchdowns) == 0:
+        return []
+    t = np.array([float(r[0]) for r in touchdowns])
+    xy = np.array([[float(r[2]), float(r[3])] for r in touchdowns])
+    depth = -float(terrain.plane_height)
+    out = []
+    for k, (x0, x1, y0, y1) in enumerate(terrain.holes):
+        inside = np.flatnonzero(np.abs(xy[:, 0] - 0.5 * (x0 + x1)) < rules.reach)
+        if inside.size == 0:
+            continue
+        alone = Terrain.potholes(holes=[(0.5 * (x0 + x1), 0.5 * (y0 + y1), x1 - x0, y1 - y0)], depth=depth)
+        pairs = {(i - 1, i) for i in inside if i > 0} | {(i, i + 1) for i in inside if i + 1 < len(t)}
+        straddled = any(straddles(alone, xy[a], xy[b], events) for a, b in sorted(pairs))
+        end = float(t[inside[-1]])
+        follows = fall_time is not None and 0.0 <= fall_time - end <= rules.after
+        out.append({"hole": k, "t": end, "straddled": bool(straddled), "fall_follows": bool(follows)})
+    return out
+
+
+def lane_shares(t, y_ref, start_time: float, offsets, tol: float = 0.01) -> dict[str, float]:
+    """Share of the ticks at ``t >= start_time`` (s) on which ``|y_ref - y_ref(start)|`` (m) lies within
+    ``tol`` of each lane ``|offset|`` (keys ``"0.15"``...), and ``"between"`` for the rest."""
+    t, y_ref = np.asarray(t, float), np.asarray(y_ref, float)
+    sel = t >= start_time
+    if not sel.any():
+        raise ValueError(f"no tick at or after the start time {start_time} s")
+    dev = np.abs(y_ref[sel] - y_ref[sel][0])
+    lanes = sorted({round(abs(float(o)), 6) for o in offsets})
+    if not lanes:
+        raise ValueError("lane_shares needs at least one lane offset")
+    shares, claimed = {}, np.zeros(dev.shape, bool)
+    for lane in lanes:
+        on = np.abs(dev - lane) <= tol
+        shares[f"{lane:g}"] = float(on.mean())
+        claimed |= on
+    shares["between"] = float((~claimed).mean())
+    return shares
+
+
+def _run_dirs(paths) -> list[Path]:
+    """Run directories: each path with a ``walk.json``, or each sub-directory of a batch directory."""
+    dirs = []
+    for p in map(Path, paths):
+        if (p / "walk.json").is_file():
+            dirs.append(p)
+        elif p.is_dir():
+            dirs.extend(sorted(d for d in p.iterdir() if d.is_dir() and (d / "walk.json").is_file()))
+    return dirs
+
+
+def batch_summary(paths, rules: PassageRules = PassageRules(),
+                  events: EventRules = DEFAULT_EVENT_RULES) -> dict:
+    """The module docstring's figures for the runs under ``paths``; raises when none has a ``walk.json``."""
+    from sim.logging import read_log
+    from srbd.experiments.sweep import wilson_ci
+
+    dirs = _run_dirs(paths)
+    if not dirs:
+        raise FileNotFoundError(f"no walk.json under any of {list(map(str, paths))}")
+    fell_seeds, step_all, step_walk, passages, lanes = [], Counter(), Counter(), Counter(), []
+    for d in dirs:
+        record = json.loads((d / "walk.json").read_text())
+        m, config = record["metrics"], record.get("config", {})
+        rows = m["touchdown_log"]
+        fell = bool(m["fell"])
+        if fell:
+            fell_seeds.append(config.get("terrain_seed"))
+        on = sum(bool(r[8]) for r in rows)
+        step_all.update(on=on, n=len(rows))
+        if not fell:
+            step_walk.update(on=on, n=len(rows))
+        terrain = run_terrain(config)
+        if terrain is not None and len(terrain.holes):
+            for p in hole_passages(terrain, rows, m["time_to_fall_s"] if fell else None, rules, events):
+                kind = "straddled" if p["straddled"] else "other"
+                passages[kind] += 1
+                passages[kind + "_fall_follows"] += p["fall_follows"]
+        stack = m.get("stack_config", {})
+        if (d / "log").is_dir() and stack.get("lane_offsets"):
+            log = read_log(d / "log", ("t", "xref"))
+            if "xref" in log:
+                start = stack.get("standing_time", 0.0) + stack.get("weight_shift_time", 0.0)
+                lanes.append(lane_shares(log["t"], log["xref"][:, 1], start, stack["lane_offsets"]))
+    n, falls = len(dirs), len(fell_seeds)
+    rate, lo, hi = wilson_ci(falls, n)
+    out = {"runs": n, "falls": falls, "fall_rate": rate, "fall_rate_ci95": [lo, hi],
+           "fell_seeds": sorted(s for s in fell_seeds if s is not None),
+           "steppable_fraction": step_all["on"] / max(step_all["n"], 1),
+           "steppable_fraction_walking": step_walk["on"] / step_walk["n"] if step_walk["n"] else float("nan"),
+           "passages": {k: passages[k] for k in ("straddled", "straddled_fall_follows", "other",
+                                                 "other_fall_follows")}}
+    if lanes:
+        out["lane_shares_mean"] = {k: float(np.mean([s[k] for s in lanes])) for k in lanes[0]}
+        out["lane_runs"] = len(lanes)
+    return out
+
+
+def compare(batch: dict, baseline: dict) -> float:
+    """Two-sided Fisher's exact test p-value of the two summaries' fall counts."""
+    from scipy.stats import fisher_exact
+
+    table = [[batch["falls"], batch["runs"] - batch["falls"]],
+             [baseline["falls"], baseline["runs"] - baseline["falls"]]]
+    return float(fisher_exact(table).pvalue)
+
+
+def _print(name: str, s: dict) -> None:
+    lo, hi = s["fall_rate_ci95"]
+    print(f"{name}: {s['falls']} of {s['runs']} fell ({100 * s['fall_rate']:.0f} %, 95 % Wilson "
+          f"{100 * lo:.0f}-{100 * hi:.0f} %), seeds {s['fell_seeds']}")
+    print(f"  footholds steppable {100 * s['steppable_fraction']:.1f} % "
+          f"({100 * s['steppable_fraction_walking']:.1f} % on the walking runs)")
+    p = s["passages"]
+    total = p["straddled"] + p["other"]
+    if total:
+        print(f"  hole passages {total}: straddled {p['straddled']} ({100 * p['straddled'] / total:.0f} %), "
+              f"{p['straddled_fall_follows']} followed by a fall; others {p['other']}, "
+              f"{p['other_fall_follows']} followed by a fall")
+    if "lane_shares_mean" in s:
+        shares = ", ".join(f"{k} {100 * v:.1f} %" for k, v in s["lane_shares_mean"].items())
+        print(f"  lane reference (mean over {s['lane_runs']} runs): {shares}")
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("runs", nargs="+", help="walk output directories or batch directories holding them")
+    parser.add_argument("--against", nargs="+", default=None, help="the baseline batch's directories")
+    parser.add_argument("--reach", type=float, default=PassageRules.reach, help="m, along x of a hole")
+    parser.add_argument("--after", type=float, default=PassageRules.after, help="s, passage to fall")
+    parser.add_argument("--out", default=None, help="write the summaries as JSON here")
+    args = parser.parse_args(argv)
+    rules = PassageRules(args.reach, args.after)
+    result = {"batch": batch_summary(args.runs, rules)}
+    _print("batch", result["batch"])
+    if args.against:
+        result["baseline"] = batch_summary(args.against, rules)
+        _print("baseline", result["baseline"])
+        result["fisher_p"] = compare(result["batch"], result["baseline"])
+        print(f"Fisher's exact test (two-sided) of the falls: p = {result['fisher_p']:.3f}")
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=1))
+    return result
+
+
+if __name__ == "__main__":
+    main()

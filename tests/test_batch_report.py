@@ -1,0 +1,99 @@
+"""The batch report on synthetic runs: hole passages on a hand-made terrain, lane shares of a known reference,
+and the falls of two batches against an analytic Fisher test."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sim.terrain import Terrain
+from srbd.batch_report import PassageRules, batch_summary, hole_passages, lane_shares, main
+
+
+def _touchdowns(xs, ys, t0=1.0, period=0.33):
+    return [[t0 + k * period, "right" if k % 2 == 0 else "left", x, y, 0.0, x, y, 0.0, True, True]
+            for k, (x, y) in enumerate(zip(xs, ys))]
+
+
+def test_potholes_record_their_holes_and_the_ground_is_the_boxes_alone():
+    terrain = Terrain.potholes(seed=3)
+    rng = np.random.default_rng(3)
+    xs, ys = rng.uniform(1.0, 11.0, 6), rng.uniform(-0.3, 0.3, 6)
+    np.testing.assert_allclose(terrain.holes, np.c_[xs - 0.125, xs + 0.125, ys - 0.125, ys + 0.125])
+    assert np.allclose(terrain.height(xs, ys), -0.05)
+    assert Terrain.flat().holes.shape == (0, 4)
+    assert terrain.describe()["holes"] == terrain.holes.tolist()
+    with pytest.raises(ValueError, match="holes"):
+        Terrain(holes=[[1.0, 0.5, 0.0, 1.0]])
+
+
+def test_hole_passages_tell_straddled_from_other_passages_and_the_fall_that_follows():
+    # holes at x = 2 (on the path), x = 4 (on the left: the feet pass to its right), x = 9 (never reached)
+    terrain = Terrain.potholes(holes=[(2.0, 0.0, 0.25, 0.25), (4.0, 0.3, 0.25, 0.25), (9.0, 0.0, 0.25, 0.25)])
+    xs = np.arange(0.0, 5.01, 0.25)
+    ys = np.where(np.arange(xs.size) % 2 == 0, -0.1, 0.1)
+    i = int(np.argmin(np.abs(xs - 2.0)))
+    ys = ys.copy()
+    ys[i], ys[i + 1] = -0.2, 0.2  # the feet either side of the first hole
+    rows = _touchdowns(xs, ys)
+    walks = hole_passages(terrain, rows, None)
+    assert [p["hole"] for p in walks] == [0, 1]
+    assert [p["straddled"] for p in walks] == [True, False]
+    assert not any(p["fall_follows"] for p in walks)
+    # the passage ends at its last foothold within 0.35 m of the centre along x
+    last = max(r[0] for r in rows if abs(r[2] - 2.0) < 0.35)
+    assert walks[0]["t"] == pytest.approx(last)
+    fell = hole_passages(terrain, rows, last + 2.9)
+    assert [p["fall_follows"] for p in fell] == [True, True]  # the second passage ends later, before it too
+    assert [p["fall_follows"] for p in hole_passages(terrain, rows, last + 3.1)] == [False, True]
+    narrow = hole_passages(terrain, rows, None, PassageRules(reach=0.1))
+    assert [p["hole"] for p in narrow] == [0, 1]
+    assert hole_passages(terrain, [], None) == []
+    with pytest.raises(ValueError, match="PassageRules"):
+        PassageRules(reach=0.0)
+
+
+def test_lane_shares_of_a_reference_that_dwells_on_known_lanes():
+    t = np.arange(0.0, 10.0, 0.001)
+    y = np.full_like(t, 0.05)  # the start position is the origin of the offsets
+    y[(t >= 3) & (t < 5)] = 0.05 + 0.3
+    y[(t >= 5) & (t < 6)] = 0.05 - 0.45
+    y[(t >= 6) & (t < 7)] = 0.05 + 0.2  # between lanes
+    shares = lane_shares(t, y, 1.0, [0, 0.15, -0.15, 0.3, -0.3, 0.45, -0.45])
+    assert shares == pytest.approx({"0": 5 / 9, "0.15": 0.0, "0.3": 2 / 9, "0.45": 1 / 9, "between": 1 / 9},
+                                   abs=2e-3)
+    with pytest.raises(ValueError, match="start time"):
+        lane_shares(t, y, 11.0, [0])
+
+
+def _write_run(d, seed, fell, steppable):
+    d.mkdir(parents=True)
+    rows = _touchdowns(np.arange(0.0, 3.0, 0.25), np.zeros(12))
+    for r, s in zip(rows, steppable):
+        r[8] = s
+    metrics = {"fell": fell, "time_to_fall_s": 5.0 if fell else None, "duration_s": 20.0,
+               "touchdown_log": rows, "stack_config": {}}
+    (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": seed},
+                                             "metrics": metrics}))
+
+
+def test_batch_summary_counts_falls_and_footholds_and_compares_two_batches(tmp_path, capsys):
+    a, b = tmp_path / "a", tmp_path / "b"
+    _write_run(a / "s1", 1, False, [True] * 12)
+    _write_run(a / "s2", 2, False, [True] * 11 + [False])
+    _write_run(b / "s1", 1, True, [True] * 12)
+    _write_run(b / "s2", 2, True, [False] * 12)
+    (a / "unfinished").mkdir()
+    s = batch_summary([a])
+    assert (s["runs"], s["falls"], s["fell_seeds"]) == (2, 0, [])
+    assert s["steppable_fraction"] == pytest.approx(23 / 24)
+    assert s["steppable_fraction_walking"] == pytest.approx(23 / 24)
+    t = batch_summary([b / "s1", b / "s2"])
+    assert (t["falls"], t["fell_seeds"]) == (2, [1, 2]) and np.isnan(t["steppable_fraction_walking"])
+    # 0 of 2 against 2 of 2: the hypergeometric tables (0, 2) and (2, 0) have 1/6 each, p = 1/3
+    result = main([str(a), "--against", str(b), "--out", str(tmp_path / "r.json")])
+    assert result["fisher_p"] == pytest.approx(1 / 3)
+    assert json.loads((tmp_path / "r.json").read_text())["baseline"]["falls"] == 2
+    assert "p = 0.333" in capsys.readouterr().out
+    with pytest.raises(FileNotFoundError, match="no walk.json"):
+        batch_summary([a / "unfinished"])
