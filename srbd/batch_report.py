@@ -7,8 +7,8 @@ directory holding run directories (a batch) stands for all of them. For the batc
 
 - the falls: how many, the 95 % Wilson interval of the rate and the terrain seeds that fell; with
   ``--against`` (a second batch, the baseline), the baseline's and Fisher's exact test (two-sided) of the two;
-- the footholds on steppable cells (``walk.json``'s ``touchdown_log``): over every run and over the runs that
-  walk;
+- the footholds on steppable cells (``walk.json``'s ``touchdown_log``; those landed without a map do not
+  count): over every run and over the runs that walk;
 - the hole passages: a hole is *passed* when at least one foothold lands within ``reach`` m (0.35) of its
   centre along x; the passage is *straddled* when two consecutive footholds, at least one of them in it,
   have that hole between them (``srbd.fall_events.straddles`` on a terrain with that hole alone), and is
@@ -122,10 +122,10 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         fell = bool(m["fell"])
         if fell:
             fell_seeds.append(config.get("terrain_seed"))
-        on = sum(bool(r[8]) for r in rows)
-        step_all.update(on=on, n=len(rows))
+        known = [r[8] for r in rows if r[8] is not None]  # None: no map when the foot landed
+        step_all.update(on=sum(map(bool, known)), n=len(known))
         if not fell:
-            step_walk.update(on=on, n=len(rows))
+            step_walk.update(on=sum(map(bool, known)), n=len(known))
         terrain = run_terrain(config)
         if terrain is not None and len(terrain.holes):
             for p in hole_passages(terrain, rows, m["time_to_fall_s"] if fell else None, rules, events):
@@ -142,7 +142,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     rate, lo, hi = wilson_ci(falls, n)
     out = {"runs": n, "falls": falls, "fall_rate": rate, "fall_rate_ci95": [lo, hi],
            "fell_seeds": sorted(s for s in fell_seeds if s is not None),
-           "steppable_fraction": step_all["on"] / max(step_all["n"], 1),
+           "steppable_fraction": step_all["on"] / step_all["n"] if step_all["n"] else float("nan"),
            "steppable_fraction_walking": step_walk["on"] / step_walk["n"] if step_walk["n"] else float("nan"),
            "passages": {k: passages[k] for k in ("straddled", "straddled_fall_follows", "other",
                                                  "other_fall_follows")}}

@@ -82,7 +82,7 @@ def test_batch_summary_counts_falls_and_footholds_and_compares_two_batches(tmp_p
     _write_run(a / "s1", 1, False, [True] * 12)
     _write_run(a / "s2", 2, False, [True] * 11 + [False])
     _write_run(b / "s1", 1, True, [True] * 12)
-    _write_run(b / "s2", 2, True, [False] * 12)
+    _write_run(b / "s2", 2, True, [False] * 6 + [None] * 6)  # None: landed without a map
     (a / "unfinished").mkdir()
     s = batch_summary([a])
     assert (s["runs"], s["falls"], s["fell_seeds"]) == (2, 0, [])
@@ -90,6 +90,7 @@ def test_batch_summary_counts_falls_and_footholds_and_compares_two_batches(tmp_p
     assert s["steppable_fraction_walking"] == pytest.approx(23 / 24)
     t = batch_summary([b / "s1", b / "s2"])
     assert (t["falls"], t["fell_seeds"]) == (2, [1, 2]) and np.isnan(t["steppable_fraction_walking"])
+    assert t["steppable_fraction"] == pytest.approx(12 / 18)
     # 0 of 2 against 2 of 2: the hypergeometric tables (0, 2) and (2, 0) have 1/6 each, p = 1/3
     result = main([str(a), "--against", str(b), "--out", str(tmp_path / "r.json")])
     assert result["fisher_p"] == pytest.approx(1 / 3)
