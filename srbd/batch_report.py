@@ -3,7 +3,9 @@
 ``python -m srbd.batch_report RUN_DIR [RUN_DIR ...] [--against RUN_DIR ...] [--out report.json]``
 
 A run directory is a ``walk`` experiment's output (``walk.json`` and, if kept, the per-tick ``log``); a
-directory holding run directories (a batch) stands for all of them. For the batch this gives
+directory holding run directories (a batch, or a sweep's ``OUT/runs``, e.g.
+``results/sweeps/walk_potholes/runs`` after ``python -m srbd.experiments.sweep walk_potholes``) stands for
+all of them. For the batch this gives
 
 - the falls: how many, the 95 % Wilson interval of the rate and the terrain seeds that fell; with
   ``--against`` (a second batch, the baseline), the baseline's and Fisher's exact test (two-sided) of the two;
