@@ -73,7 +73,8 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch
 # 0.5 m/s, more than the old 1 m look-ahead, and their outer foot lines ran in the eroded band along the
 # old map's edge, so they looked blocked; the feet straddled the holes instead, which is where most falls
 # began (issue 11, sixteenth session: potholes falls on 10 of 80 runs, seeds 0-39 and 80-119, against 21 of
-# 80 with the old map and look-ahead on the same machine; on held-out seeds 40-79 7 of 40 each; add
+# 80 with the old map and look-ahead on the same machine; on held-out seeds 40-79 7 of 40 each, and on
+# 120-159 9 against 14 of 40 on the seventeenth session's machine; add
 # perception_map_extent=2.0;1.2,perception_map_offset=0.2;0,lane_lookahead=1.0 to reproduce the old
 # defaults).
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
