@@ -67,7 +67,9 @@ def hole_passages(terrain, touchdowns, fall_time: float | None, rules: PassageRu
         inside = np.flatnonzero(np.abs(xy[:, 0] - 0.5 * (x0 + x1)) < rules.reach)
         if inside.size == 0:
             continue
-        alone = Terrain.potholes(holes=[(0.5 * (x0 + x1), 0.5 * (y0 + y1), x1 - x0, y1 - y0)], depth=depth)
+        # that hole alone, in a walkway wide enough that no foothold sees its edge
+        alone = Terrain.potholes(holes=[(0.5 * (x0 + x1), 0.5 * (y0 + y1), x1 - x0, y1 - y0)], depth=depth,
+                                 walkway=(x0 - 50.0, x1 + 50.0, y0 - 50.0, y1 + 50.0))
         pairs = {(i - 1, i) for i in inside if i > 0} | {(i, i + 1) for i in inside if i + 1 < len(t)}
         straddled = any(straddles(alone, xy[a], xy[b], events) for a, b in sorted(pairs))
         end = float(t[inside[-1]])
