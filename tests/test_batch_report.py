@@ -33,7 +33,6 @@ def test_hole_passages_tell_straddled_from_other_passages_and_the_fall_that_foll
     xs = np.arange(0.0, 5.01, 0.25)
     ys = np.where(np.arange(xs.size) % 2 == 0, -0.1, 0.1)
     i = int(np.argmin(np.abs(xs - 2.0)))
-    ys = ys.copy()
     ys[i], ys[i + 1] = -0.2, 0.2  # the feet either side of the first hole
     rows = _touchdowns(xs, ys)
     walks = hole_passages(terrain, rows, None)
