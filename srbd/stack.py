@@ -182,6 +182,12 @@ class StackConfig:
     forward speed (at zero or backward speed, the lane's own lines), instead of on the lane's own lines from
     the CoM on (a far lane clear of the hole was chosen although the change towards it crossed the hole's
     lines, and the feet straddled it late),
+    ``lane_line_tiebreak`` (with ``lane_offsets``; off): when the lane the tie picks has a foot line that
+    itself (within half a cell) meets an obstacle ahead sooner, by more than ``lane_switch_margin`` m, than
+    another lane of the tie does, the lane of the tie whose foot lines themselves stay clear furthest wins
+    (with clustered holes every lane was blocked by the clearance at about the same distance, and the tie
+    kept a lane whose foot line ran into a hole while another's only grazed the clearance: potholes seed
+    146),
     ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned (or boxed) by perception whose re-plan is
     infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
     weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe
@@ -279,6 +285,7 @@ class StackConfig:
     lateral_return_speed: float = 0.0
     lane_change_slowdown: float = 1.0
     lane_sweep: bool = False
+    lane_line_tiebreak: bool = False
     pin_reach_slack: float = 0.0
     reach_slack_free: bool = False
     step_timing_advance: float = 0.0
@@ -378,8 +385,9 @@ class StackConfig:
             raise ValueError(f"lane_change_slowdown must be in (0, 1], got {self.lane_change_slowdown}")
         if self.lane_change_slowdown != 1.0 and (not self.lane_offsets or self.lane_planner != "offsets"):
             raise ValueError("lane_change_slowdown needs lane_offsets with lane_planner='offsets'")
-        if self.lane_sweep and (not self.lane_offsets or self.lane_planner != "offsets"):
-            raise ValueError("lane_sweep needs lane_offsets with lane_planner='offsets'")
+        for name in ("lane_sweep", "lane_line_tiebreak"):
+            if getattr(self, name) and (not self.lane_offsets or self.lane_planner != "offsets"):
+                raise ValueError(f"{name} needs lane_offsets with lane_planner='offsets'")
         if self.lane_obstacles not in ("not_steppable", "hazard", "interior"):
             raise ValueError("lane_obstacles must be 'not_steppable', 'hazard' or 'interior', got "
                              f"{self.lane_obstacles!r}")
@@ -1073,17 +1081,27 @@ class ControllerStack:
             threshold = min(threshold, current)  # the current lane is nearly the clearest: keep it or go
             # towards 0 (a step edge crosses every lane; its jagged image must not shift the path)
         d = next(d for d, c in zip(candidates, clear) if c >= threshold)
+        if cfg.lane_line_tiebreak:
+            # the tie's lanes by how far their foot lines themselves stay clear; max keeps the first
+            tie = [k for k, c in enumerate(clear) if c >= threshold]
+            _, lines = self.lane_clearances(t, com_xy, pmap, clearance=0.5 * pmap.height_map.cell_size)
+            k = max(tie, key=lambda k: lines[k])
+            if lines[k] > lines[candidates.index(d)] + cfg.lane_switch_margin:
+                d = candidates[k]
         if d != self.lane_target:
             self.lane_changes += 1
         self.lane_target = float(d)
         return self.lane_target
 
-    def lane_clearances(self, t: float, com_xy, pmap) -> tuple[list[float], list[float]]:
+    def lane_clearances(self, t: float, com_xy, pmap, clearance: float | None = None
+                        ) -> tuple[list[float], list[float]]:
         """The candidate lane offsets (m, in the order ``choose_lane`` breaks ties) and how far ahead of the
-        CoM (m, capped at ``lane_lookahead``) each one's foot lines stay clear of ``lane_obstacles`` on the
-        map snapshot ``pmap``; with ``lane_sweep`` the foot lines are those of the change itself, from the
-        current lane offset towards the candidate at ``lane_rate`` per the forward speed."""
+        CoM (m, capped at ``lane_lookahead``) each one's foot lines, widened by ``clearance`` (m; None =
+        ``lane_clearance``) either side, stay clear of ``lane_obstacles`` on the map snapshot ``pmap``; with
+        ``lane_sweep`` the foot lines are those of the change itself, from the current lane offset towards
+        the candidate at ``lane_rate`` per the forward speed."""
         cfg = self.config
+        clearance = cfg.lane_clearance if clearance is None else float(clearance)
         X, Y = pmap.height_map.centers()
         blocked = self._lane_obstacles(pmap)
         ahead = (X >= com_xy[0] - 0.1) & (X <= com_xy[0] + cfg.lane_lookahead)
@@ -1093,7 +1111,7 @@ class ControllerStack:
         forward = self.forward_speed(moving=True)
         clear = []
         y_lo, y_hi = float(Y.min()), float(Y.max())
-        reach = half + cfg.lane_clearance
+        reach = half + clearance
         for d in candidates:
             off_map = base_y + d - reach < y_lo or base_y + d + reach > y_hi
             if off_map and cfg.lane_obstacles != "not_steppable":  # (~steppable marks the map's edge)
@@ -1105,8 +1123,8 @@ class ControllerStack:
                 gap = d - self.lane_offset
                 moved = np.clip(X - com_xy[0], 0.0, None) * (cfg.lane_rate / forward)
                 offset = self.lane_offset + np.sign(gap) * np.minimum(moved, abs(gap))
-            band = ahead & blocked & ((np.abs(Y - (base_y + offset + half)) <= cfg.lane_clearance)
-                                      | (np.abs(Y - (base_y + offset - half)) <= cfg.lane_clearance))
+            band = ahead & blocked & ((np.abs(Y - (base_y + offset + half)) <= clearance)
+                                      | (np.abs(Y - (base_y + offset - half)) <= clearance))
             clear.append(min(float((X[band] - com_xy[0]).min()), cfg.lane_lookahead) if band.any()
                          else cfg.lane_lookahead)
         return candidates, clear

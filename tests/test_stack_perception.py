@@ -101,6 +101,44 @@ def test_lane_half_width_sets_the_foot_lines_the_lane_choice_clears():
         StackConfig(lane_half_width=-0.1)
 
 
+def test_lane_line_tiebreak_leaves_a_lane_whose_foot_line_runs_into_the_hole():
+    """``lane_line_tiebreak``: two lanes blocked by the clearance band at about the same distance (a tie);
+    the first one's foot line itself meets the not-steppable cells soon, the other's stays clear (both
+    checked by brute force over the cells the lines cross); without the field the tie keeps the first,
+    with it the other wins. When the tie's pick is clear, nothing changes."""
+    from srbd.stack import ControllerStack
+
+    offsets = (0.0, -0.05)
+    picks = {}
+    for tiebreak in (False, True):
+        for hole_y in (0.3, 0.4):
+            stack = ControllerStack(StackConfig(perception=True, lane_offsets=offsets,
+                                                lane_line_tiebreak=tiebreak))
+            stack.home = np.array([0.0, 0.0])
+            pmap, X, Y, _ = _publish_hole(stack.perception.planner, hole_y)
+            blocked = pmap.height_map.known & ~pmap.steppable
+            look = stack.config.lane_lookahead
+            ahead = (X >= -0.1) & (X <= look)
+            half = stack.lane_half_width
+
+            def clear_to(off, width, blocked=blocked, ahead=ahead, X=X, Y=Y, half=half, look=look):
+                cells = ahead & blocked & ((np.abs(Y - (off + half)) <= width)
+                                           | (np.abs(Y - (off - half)) <= width))
+                return min(X[cells].min(), look) if cells.any() else look
+
+            band = [clear_to(o, stack.config.lane_clearance) for o in offsets]
+            line = [clear_to(o, 0.5 * pmap.height_map.cell_size) for o in offsets]
+            if hole_y == 0.3:
+                assert max(band) < look and abs(band[0] - band[1]) < 0.05  # both blocked: a tie
+                assert line[1] > line[0] + stack.config.lane_switch_margin
+            else:
+                assert band[0] == look
+            picks[tiebreak, hole_y] = stack.choose_lane(stack.config.start_time, np.array([0.0, 0.0]))
+    assert picks == {(False, 0.3): 0.0, (True, 0.3): -0.05, (False, 0.4): 0.0, (True, 0.4): 0.0}
+    with pytest.raises(ValueError, match="lane_line_tiebreak"):
+        StackConfig(lane_line_tiebreak=True)
+
+
 @pytest.mark.parametrize("obstacles", ["not_steppable", "hazard", "interior"])
 def test_lane_choice_clears_both_foot_lines(obstacles):
     """``lane_offsets``: with a hole on the left foot's line ahead, the path moves to the offset nearest to 0
