@@ -247,36 +247,32 @@ def terrain_hazard(height_map: HeightMap, gradient: np.ndarray, reach: tuple[flo
     return height_map.known & ~_terrain_ok(height_map.heights, gradient, reach, config)
 
 
-def steppable_mask(height_map: HeightMap, reach: tuple[float, float], config: SteppabilityConfig,
-                   off_map_steppable: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def steppable_mask(height_map: HeightMap, reach: tuple[float, float], config: SteppabilityConfig
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """``(steppable, gradient)``: (ny, nx) bool and m/m. Not steppable: unknown, gradient above
-    ``max_slope``, height outside ``reach``; then eroded by the foot disc (off-map = not steppable, or
-    steppable with ``off_map_steppable``: then the ring along the map's edge stays steppable, the terrain's
-    own obstacles keep theirs) and, with ``config.fit_half_length`` > 0, opened by the foot rectangle
-    (:func:`foot_fit_mask`)."""
+    ``max_slope``, height outside ``reach``; then eroded by the foot disc (off-map = not steppable) and,
+    with ``config.fit_half_length`` > 0, opened by the foot rectangle (:func:`foot_fit_mask`)."""
     grad = terrain_gradient(height_map.heights, height_map.cell_size)
     ok = _terrain_ok(height_map.heights, grad, reach, config)
-    border = int(off_map_steppable)
     kernel = foot_kernel(config.foot_radius, height_map.cell_size)
     if kernel is not None:
-        ok = cv2.erode(ok.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=border)
+        ok = cv2.erode(ok.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         ok = ok.astype(bool)
     if config.fit_half_length > 0:
         ok = foot_fit_mask(ok, config.fit_half_length, config.fit_half_width, height_map.cell_size,
-                           config.fit_headings, off_map_inside=off_map_steppable)
+                           config.fit_headings)
     return ok, grad
 
 
 def foot_fit_mask(mask: np.ndarray, half_length: float, half_width: float, cell_size: float,
-                  headings: int = 4, off_map_inside: bool = False) -> np.ndarray:
+                  headings: int = 4) -> np.ndarray:
     """(ny, nx) bool: the cells of ``mask`` covered by a ``half_length`` × ``half_width`` (m) foot rectangle
     that lies wholly in ``mask`` at one of ``headings`` headings ``k pi / headings``: the union of the
-    morphological openings by the rotated foot (cells off the grid count as outside ``mask``, or inside
-    with ``off_map_inside``)."""
+    morphological openings by the rotated foot (cells off the grid count as outside ``mask``)."""
     m = mask.astype(np.uint8)
     out = np.zeros(mask.shape, bool)
     for k in range(headings):
         kernel = foot_kernel_cells(half_length, half_width, k * np.pi / headings, cell_size)
-        centres = cv2.erode(m, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=int(off_map_inside))
+        centres = cv2.erode(m, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         out |= cv2.dilate(centres, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
     return out & mask

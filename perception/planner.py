@@ -289,17 +289,6 @@ class FootholdPlanner:
             return None
         return terrain_hazard(m.height_map, m.gradient, m.reach, self.config.steppability)
 
-    def interior_obstacles(self) -> np.ndarray | None:
-        """(ny, nx) bool of the current map: its known not-steppable cells, but with the cells off the map
-        counted steppable in the foot-disc erosion, so the ring along the map's edge is not marked while
-        every hazard keeps its ring (``steppable_mask(..., off_map_steppable=True)``); None before the
-        first update."""
-        m = self._map
-        if m is None:
-            return None
-        inner, _ = steppable_mask(m.height_map, m.reach, self.config.steppability, off_map_steppable=True)
-        return m.height_map.known & ~inner
-
     def is_steppable(self, xy) -> np.ndarray:
         """(N,) bool: the cells of (N, 2) world points are steppable (False off the map / before update)."""
         pts = np.asarray(xy, dtype=float).reshape(-1, 2)

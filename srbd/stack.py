@@ -150,9 +150,7 @@ class StackConfig:
     standing pose's foot separation, 0.135 m, ± ``lane_clearance`` m) stay free of obstacles furthest
     ahead of the CoM (``lane_obstacles``:
     ``"not_steppable"`` cells, or the terrain's ``"hazard"`` cells, without the foot-disc erosion that also
-    marks the map's edge, or ``"interior"``: the not-steppable cells without the erosion's ring along the
-    map's edge, each hazard keeping its own ring; with either of the last two a foot line off the map is
-    not clear; up to
+    marks the map's edge, and then a foot line off the map is not clear; up to
     ``lane_lookahead`` m; ties to the offset nearest to 0 and to the current one; another lane must be
     clearer than the current one by ``lane_switch_margin`` m, except towards 0), at most ``lane_rate`` m/s
     sideways (a one-dimensional path
@@ -388,8 +386,8 @@ class StackConfig:
         for name in ("lane_sweep", "lane_line_tiebreak"):
             if getattr(self, name) and (not self.lane_offsets or self.lane_planner != "offsets"):
                 raise ValueError(f"{name} needs lane_offsets with lane_planner='offsets'")
-        if self.lane_obstacles not in ("not_steppable", "hazard", "interior"):
-            raise ValueError("lane_obstacles must be 'not_steppable', 'hazard' or 'interior', got "
+        if self.lane_obstacles not in ("not_steppable", "hazard"):
+            raise ValueError("lane_obstacles must be 'not_steppable' or 'hazard', got "
                              f"{self.lane_obstacles!r}")
         if self.lane_planner not in ("offsets", "path"):
             raise ValueError(f"lane_planner must be 'offsets' or 'path', got {self.lane_planner!r}")
@@ -1114,7 +1112,7 @@ class ControllerStack:
         reach = half + clearance
         for d in candidates:
             off_map = base_y + d - reach < y_lo or base_y + d + reach > y_hi
-            if off_map and cfg.lane_obstacles != "not_steppable":  # (~steppable marks the map's edge)
+            if off_map and cfg.lane_obstacles == "hazard":  # (~steppable marks the map's edge itself)
                 clear.append(0.0)  # a foot line off the map: not seen, so not clear
                 continue
             offset = d
@@ -1140,10 +1138,6 @@ class ControllerStack:
             # 6 cm wide at |y - y_com| = 0.55 m, so every lane beyond ±0.3 m looks blocked just behind the
             # CoM and the choice can flip back to a blocked lane (potholes seed 0)
             return self.perception.planner.hazard()
-        if self.config.lane_obstacles == "interior":
-            # the same ring, but a lane beside a body 0.25-0.4 m off the path ran into it (potholes seed
-            # 130), while the hazard alone brings the foot lines 6 cm nearer every hole
-            return self.perception.planner.interior_obstacles()
         return pmap.height_map.known & ~pmap.steppable
 
     def _plan_lane_path(self, t: float, com_xy, pmap) -> float:
@@ -1172,7 +1166,7 @@ class ControllerStack:
             k_of = np.floor((bx + edge * (dy - 1e-6)) / dx + 0.5).astype(int)
             keep = (k_of >= 1) & (k_of <= n)
             np.logical_or.at(hit, k_of[keep], near[keep])
-        if cfg.lane_obstacles != "not_steppable":  # a foot line off the map is not seen, so not clear
+        if cfg.lane_obstacles == "hazard":  # a foot line off the map is not seen, so not clear
             y_lo, y_hi = float(Y.min()), float(Y.max())
             hit[1:, (ys - half - cfg.lane_clearance < y_lo) | (ys + half + cfg.lane_clearance > y_hi)] = True
         node = dx * cfg.lane_center_weight * np.abs(ys - path_y)[None, :] + cfg.lane_block_cost * hit

@@ -552,36 +552,3 @@ def test_terrain_hazard_is_the_obstacle_not_the_map_edge():
     edge[:2, :] = edge[-2:, :] = edge[:, :2] = edge[:, -2:] = True
     assert not pmap.steppable[edge].any() and not hazard[edge].any()
     assert FootholdPlanner().hazard() is None
-
-
-def test_interior_obstacles_keep_each_hazards_ring_not_the_map_edges():
-    """``FootholdPlanner.interior_obstacles``: a known cell is an obstacle when the foot-disc kernel centred
-    on it covers a hazard cell on the map (brute force over the kernel's offsets, cells off the grid
-    skipped); so it equals ``~steppable`` a kernel radius inside the map, and the ring along the map's
-    edge, which ``~steppable`` marks, is free."""
-    from perception.heightmap import foot_kernel
-
-    planner = FootholdPlanner()
-    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=3.0)
-    hm = pmap.height_map
-    X, Y = hm.centers()
-    hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y - 0.45) < 0.125)  # its ring reaches the +y edge
-    pmap = planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
-    inner = planner.interior_obstacles()
-    hazard = planner.hazard()
-    kernel = foot_kernel(planner.config.steppability.foot_radius, hm.cell_size)
-    r = kernel.shape[0] // 2
-    ny, nx = hazard.shape
-    expected = np.zeros_like(hazard)
-    for dy, dx in zip(*np.nonzero(kernel)):
-        dy, dx = dy - r, dx - r
-        src = hazard[max(dy, 0):ny + min(dy, 0), max(dx, 0):nx + min(dx, 0)]
-        expected[max(-dy, 0):ny + min(-dy, 0), max(-dx, 0):nx + min(-dx, 0)] |= src
-    assert pmap.height_map.known.all() and hazard.any()
-    assert np.array_equal(inner, expected)
-    core = np.zeros_like(hazard)
-    core[r:ny - r, r:nx - r] = True
-    assert np.array_equal(inner[core], ~pmap.steppable[core])
-    assert (~pmap.steppable[~core]).all() and not inner[~core & ~expected].any()
-    assert inner[~core].any() == expected[~core].any()  # the hole's ring reaching the edge stays
-    assert FootholdPlanner().interior_obstacles() is None

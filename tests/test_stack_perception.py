@@ -139,7 +139,7 @@ def test_lane_line_tiebreak_leaves_a_lane_whose_foot_line_runs_into_the_hole():
         StackConfig(lane_line_tiebreak=True)
 
 
-@pytest.mark.parametrize("obstacles", ["not_steppable", "hazard", "interior"])
+@pytest.mark.parametrize("obstacles", ["not_steppable", "hazard"])
 def test_lane_choice_clears_both_foot_lines(obstacles):
     """``lane_offsets``: with a hole on the left foot's line ahead, the path moves to the offset nearest to 0
     whose two foot lines (± half the step width ± the clearance) are free of obstacles ahead (not-steppable
@@ -158,8 +158,7 @@ def test_lane_choice_clears_both_foot_lines(obstacles):
     d = stack.choose_lane(t0, np.array([0.0, 0.0]))
     half = 0.5 * abs(stack.params.feet[0, 1] - stack.params.feet[1, 1])
     # the hazard: the hole's rim (tested in test_perception), not the map's eroded edge
-    blocked = {"hazard": planner.hazard(), "interior": planner.interior_obstacles(),
-               "not_steppable": hm.known & ~pmap.steppable}[obstacles]
+    blocked = planner.hazard() if obstacles == "hazard" else hm.known & ~pmap.steppable
     ahead = (X >= -0.1) & (X <= stack.config.lane_lookahead)
 
     def free(off):
@@ -171,8 +170,7 @@ def test_lane_choice_clears_both_foot_lines(obstacles):
     # a lane whose foot line runs off the map is not seen, so not clear: with only 0 (blocked ahead) and
     # 0.45 m (no hazard in its bands, but the outer one reaching 0.45 + half + 0.06 m, past the map's edge)
     # the blocked lane stays
-    far = ControllerStack(StackConfig(perception=True, lane_offsets=(0.0, 0.45),
-                                      lane_obstacles="interior" if obstacles == "interior" else "hazard"))
+    far = ControllerStack(StackConfig(perception=True, lane_offsets=(0.0, 0.45), lane_obstacles="hazard"))
     far.home = np.array([0.0, 0.0])
     far.perception.planner._map = pmap
     bands = (np.abs(Y - (0.45 + half)) <= 0.06) | (np.abs(Y - (0.45 - half)) <= 0.06)
