@@ -68,19 +68,22 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch
 # stagger; the lane planner (lane_offsets) moves the whole path sideways to foot lines that stay clear
 # ahead, with a stiffer pull to the path (lateral position weight 50) that asks for at most 10 cm of
 # sideways correction at once (lateral_error_limit: the CoM lags a lane change, and correcting the whole
-# lag at once threw the robot over). The lanes look 1.5 m ahead on a map 1.6 m wide and reaching 1.6 m
-# ahead (it reached 1.2 m, 0.6 m either side): a change to the ±0.45 m lanes takes 1.1 m of the walk at
-# 0.5 m/s, more than the old 1 m look-ahead, and their outer foot lines ran in the eroded band along the
-# old map's edge, so they looked blocked; the feet straddled the holes instead, which is where most falls
-# began (issue 11, sixteenth session: potholes falls on 10 of 80 runs, seeds 0-39 and 80-119, against 21 of
-# 80 with the old map and look-ahead on the same machine; on held-out seeds 40-79 7 of 40 each, and on
-# 120-159 9 against 14 of 40 on the seventeenth session's machine; add
+# lag at once threw the robot over). The lanes look 1.5 m ahead on a map reaching 1.6 m ahead (it reached
+# 1.2 m): a change to the ±0.45 m lanes takes 1.1 m of the walk at 0.5 m/s, more than the old 1 m
+# look-ahead, and their outer foot lines ran in the eroded band along the old map's edge, so they looked
+# blocked; the feet straddled the holes instead, which is where most falls began (issue 11, sixteenth
+# session: potholes falls on 10 of 80 runs, seeds 0-39 and 80-119, against 21 of 80 with the old map and
+# look-ahead on the same machine; on held-out seeds 40-79 7 of 40 each, and on 120-159 9 against 14 of 40
+# on the seventeenth session's machine; add
 # perception_map_extent=2.0;1.2,perception_map_offset=0.2;0,lane_lookahead=1.0 to reproduce the old
-# defaults).
+# defaults). The map is 1.0 m either side of the body (it was 0.8 m, 0.6 m before that): the map follows
+# the body, and with the CoM 0.25-0.45 m off the path the far lanes' foot lines on the other side were in
+# its eroded edge or off it, so never clear (potholes seed 130); 10 of 80 fall on seeds 120-199 against 17
+# of 80 with 0.8 m (eighteenth session, Fisher p = 0.20; add perception_map_extent=2.4;1.6 to reproduce).
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
                 "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1,"
-                "perception_map_extent=2.4;1.6,perception_map_offset=0.4;0,lane_lookahead=1.5")
+                "perception_map_extent=2.4;2.0,perception_map_offset=0.4;0,lane_lookahead=1.5")
 # Lanes judged on the terrain's hazard cells (not on ~steppable, whose eroded map edge made the outer lanes
 # look blocked), 12 cm clear (the old 6 cm plus the 6 cm foot disc ~steppable included), switching only for a
 # lane 0.2 m clearer (a step edge crosses every lane): the principled variant. Over potholes seeds 0-19 it
