@@ -1095,7 +1095,8 @@ class ControllerStack:
                         ) -> tuple[list[float], list[float]]:
         """The candidate lane offsets (m, in the order ``choose_lane`` breaks ties) and how far ahead of the
         CoM (m, capped at ``lane_lookahead``) each one's foot lines, widened by ``clearance`` (m; None =
-        ``lane_clearance``) either side, stay clear of ``lane_obstacles`` on the map snapshot ``pmap``; with
+        ``lane_clearance``) either side, stay clear of ``lane_obstacles`` on the map snapshot ``pmap`` (with
+        ``"hazard"``, 0 for a lane whose lines widened by ``lane_clearance`` run off the map); with
         ``lane_sweep`` the foot lines are those of the change itself, from the current lane offset towards
         the candidate at ``lane_rate`` per the forward speed."""
         cfg = self.config
@@ -1109,7 +1110,7 @@ class ControllerStack:
         forward = self.forward_speed(moving=True)
         clear = []
         y_lo, y_hi = float(Y.min()), float(Y.max())
-        reach = half + clearance
+        reach = half + cfg.lane_clearance  # whether a lane is seen does not depend on the width checked
         for d in candidates:
             off_map = base_y + d - reach < y_lo or base_y + d + reach > y_hi
             if off_map and cfg.lane_obstacles == "hazard":  # (~steppable marks the map's edge itself)

@@ -176,6 +176,9 @@ def test_lane_choice_clears_both_foot_lines(obstacles):
     bands = (np.abs(Y - (0.45 + half)) <= 0.06) | (np.abs(Y - (0.45 - half)) <= 0.06)
     assert not planner.hazard()[ahead & bands].any() and Y.max() < 0.45 + half + 0.06
     assert far.choose_lane(t0, np.array([0.0, 0.0])) == 0.0
+    # ... whatever width is checked: its bare foot lines (0.45 + half < Y.max) are on the map
+    assert 0.45 + half < Y.max()
+    assert far.lane_clearances(t0, np.array([0.0, 0.0]), pmap, clearance=0.0)[1][-1] == 0.0
     # the reference path moves towards the lane at lane_rate
     y0 = stack.reference_xy(t0)[1]
     y1 = stack.reference_xy(t0 + 0.5)[1]
