@@ -32,6 +32,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 
 from ocp.config import MpcConfig
@@ -186,6 +187,12 @@ class StackConfig:
     (with clustered holes every lane was blocked by the clearance at about the same distance, and the tie
     kept a lane whose foot line ran into a hole while another's only grazed the clearance: potholes seed
     146),
+    ``lane_depth_tiebreak`` (with ``lane_offsets``; off): after that, the lane of the tie whose foot lines
+    run least deep into the obstacles within the look-ahead (``ControllerStack.lane_depths``: the largest
+    distance from a crossed obstacle cell to the nearest clear cell, about how far the foot repair must
+    move a foothold there) wins when it is shallower than the tie's pick by more than ``lane_depth_margin``
+    m (when every lane is blocked the tie went by where the first obstacle is, not by how deep the lines
+    run into it, and both lanes' lines often met the eroded cells within 6 cm of each other),
     ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned (or boxed) by perception whose re-plan is
     infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
     weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe
@@ -284,6 +291,8 @@ class StackConfig:
     lane_change_slowdown: float = 1.0
     lane_sweep: bool = False
     lane_line_tiebreak: bool = False
+    lane_depth_tiebreak: bool = False
+    lane_depth_margin: float = 0.03
     pin_reach_slack: float = 0.0
     reach_slack_free: bool = False
     step_timing_advance: float = 0.0
@@ -383,9 +392,11 @@ class StackConfig:
             raise ValueError(f"lane_change_slowdown must be in (0, 1], got {self.lane_change_slowdown}")
         if self.lane_change_slowdown != 1.0 and (not self.lane_offsets or self.lane_planner != "offsets"):
             raise ValueError("lane_change_slowdown needs lane_offsets with lane_planner='offsets'")
-        for name in ("lane_sweep", "lane_line_tiebreak"):
+        for name in ("lane_sweep", "lane_line_tiebreak", "lane_depth_tiebreak"):
             if getattr(self, name) and (not self.lane_offsets or self.lane_planner != "offsets"):
                 raise ValueError(f"{name} needs lane_offsets with lane_planner='offsets'")
+        if not (np.isfinite(self.lane_depth_margin) and self.lane_depth_margin >= 0):
+            raise ValueError(f"lane_depth_margin must be >= 0 m, got {self.lane_depth_margin}")
         if self.lane_obstacles not in ("not_steppable", "hazard"):
             raise ValueError("lane_obstacles must be 'not_steppable' or 'hazard', got "
                              f"{self.lane_obstacles!r}")
@@ -1086,6 +1097,13 @@ class ControllerStack:
             k = max(tie, key=lambda k: lines[k])
             if lines[k] > lines[candidates.index(d)] + cfg.lane_switch_margin:
                 d = candidates[k]
+        if cfg.lane_depth_tiebreak:
+            # the tie's lanes by how deep their foot lines run into the obstacles; min keeps the first
+            tie = [k for k, c in enumerate(clear) if c >= threshold]
+            depths = self.lane_depths(t, com_xy, pmap, [candidates[k] for k in tie])
+            j = int(np.argmin(depths))
+            if depths[j] < depths[tie.index(candidates.index(d))] - cfg.lane_depth_margin:
+                d = candidates[tie[j]]
         if d != self.lane_target:
             self.lane_changes += 1
         self.lane_target = float(d)
@@ -1116,17 +1134,47 @@ class ControllerStack:
             if off_map and cfg.lane_obstacles == "hazard":  # (~steppable marks the map's edge itself)
                 clear.append(0.0)  # a foot line off the map: not seen, so not clear
                 continue
-            offset = d
-            if cfg.lane_sweep and forward > 1e-6:
-                # the lane reference reaches d after |gap| / lane_rate s, forward · that m ahead
-                gap = d - self.lane_offset
-                moved = np.clip(X - com_xy[0], 0.0, None) * (cfg.lane_rate / forward)
-                offset = self.lane_offset + np.sign(gap) * np.minimum(moved, abs(gap))
-            band = ahead & blocked & ((np.abs(Y - (base_y + offset + half)) <= clearance)
-                                      | (np.abs(Y - (base_y + offset - half)) <= clearance))
+            band = ahead & blocked & self._lane_band(X, Y, com_xy, base_y, d, forward, clearance)
             clear.append(min(float((X[band] - com_xy[0]).min()), cfg.lane_lookahead) if band.any()
                          else cfg.lane_lookahead)
         return candidates, clear
+
+    def _lane_band(self, X, Y, com_xy, base_y: float, d: float, forward: float, clearance: float):
+        """(ny, nx) bool: the cells within ``clearance`` (m) of lane ``d``'s two foot lines (with
+        ``lane_sweep``, of the change towards it from the current lane offset)."""
+        cfg = self.config
+        offset = d
+        if cfg.lane_sweep and forward > 1e-6:
+            # the lane reference reaches d after |gap| / lane_rate s, forward · that m ahead
+            gap = d - self.lane_offset
+            moved = np.clip(X - com_xy[0], 0.0, None) * (cfg.lane_rate / forward)
+            offset = self.lane_offset + np.sign(gap) * np.minimum(moved, abs(gap))
+        half = self.lane_half_width
+        return ((np.abs(Y - (base_y + offset + half)) <= clearance)
+                | (np.abs(Y - (base_y + offset - half)) <= clearance))
+
+    def lane_depths(self, t: float, com_xy, pmap, candidates) -> list[float]:
+        """How deep (m) each lane ``d`` of ``candidates`` runs into ``lane_obstacles`` within
+        ``lane_lookahead`` ahead of the CoM: the largest distance, over the cells its foot lines cross
+        (within half a cell), from an obstacle cell to the nearest cell that is none (Euclidean distance
+        transform of the obstacle mask; 0 for lines that meet no obstacle). It is about how far the foot
+        repair has to move a foothold on that line sideways or along to reach a cell clear of the
+        obstacle."""
+        cfg = self.config
+        hm = pmap.height_map
+        X, Y = hm.centers()
+        blocked = self._lane_obstacles(pmap)
+        # distance (cells) from each blocked cell to the nearest free one; off the image counts as blocked
+        depth = cv2.distanceTransform(blocked.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        depth = depth.astype(float) * hm.cell_size
+        ahead = (X >= com_xy[0] - 0.1) & (X <= com_xy[0] + cfg.lane_lookahead)
+        base_y = self._path_y(t)
+        forward = self.forward_speed(moving=True)
+        out = []
+        for d in candidates:
+            cells = ahead & self._lane_band(X, Y, com_xy, base_y, d, forward, 0.5 * hm.cell_size)
+            out.append(float(depth[cells].max()) if cells.any() else 0.0)
+        return out
 
     def _path_y(self, t: float) -> float:
         """The reference path's y (m) at ``t``, before its lane offset."""

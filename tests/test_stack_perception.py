@@ -139,6 +139,58 @@ def test_lane_line_tiebreak_leaves_a_lane_whose_foot_line_runs_into_the_hole():
         StackConfig(lane_line_tiebreak=True)
 
 
+def test_lane_depth_tiebreak_takes_the_lane_whose_foot_lines_run_least_deep_into_the_hole():
+    """``lane_depth_tiebreak``: ``lane_depths`` is, for every lane, the largest distance from a not-steppable
+    cell its foot lines cross (within half a cell) to the nearest steppable-or-unknown cell, checked by brute
+    force over the map's cells; two lanes blocked by the clearance band at about the same distance (a tie),
+    the first one's foot line through the hole, the other's beside it: without the field the tie keeps the
+    first, with it the shallower one wins. When the tie's pick is clear, nothing changes."""
+    from srbd.stack import ControllerStack
+
+    offsets = (0.0, -0.1)
+    picks = {}
+    for tiebreak in (False, True):
+        for hole_y in (0.25, 0.45):
+            stack = ControllerStack(StackConfig(perception=True, lane_offsets=offsets,
+                                                lane_depth_tiebreak=tiebreak))
+            stack.home = np.array([0.0, 0.0])
+            pmap, X, Y, _ = _publish_hole(stack.perception.planner, hole_y)
+            hm = pmap.height_map
+            blocked = hm.known & ~pmap.steppable
+            look = stack.config.lane_lookahead
+            ahead = (X >= -0.1) & (X <= look)
+            half = stack.lane_half_width
+            free_xy = np.stack([X[~blocked], Y[~blocked]], -1)
+
+            def lines(off, width, half=half, X=X, Y=Y):
+                return (np.abs(Y - (off + half)) <= width) | (np.abs(Y - (off - half)) <= width)
+
+            def depth(off, blocked=blocked, ahead=ahead, free_xy=free_xy, X=X, Y=Y, hm=hm):
+                cells = ahead & blocked & lines(off, 0.5 * hm.cell_size)
+                pts = np.stack([X[cells], Y[cells]], -1)
+                return max((np.linalg.norm(free_xy - p, axis=1).min() for p in pts), default=0.0)
+
+            def clear_to(off, blocked=blocked, ahead=ahead, X=X, look=look, stack=stack):
+                cells = ahead & blocked & lines(off, stack.config.lane_clearance)
+                return min(X[cells].min(), look) if cells.any() else look
+
+            got = stack.lane_depths(stack.config.start_time, np.array([0.0, 0.0]), pmap, offsets)
+            want = [depth(o) for o in offsets]
+            assert got == pytest.approx(want, abs=1e-6)
+            band = [clear_to(o) for o in offsets]
+            if hole_y == 0.25:
+                assert max(band) < look and abs(band[0] - band[1]) < 0.05  # both blocked: a tie
+                assert want[1] < want[0] - stack.config.lane_depth_margin and want[0] > 0.05
+            else:
+                assert band[0] == look and want[0] == 0.0
+            picks[tiebreak, hole_y] = stack.choose_lane(stack.config.start_time, np.array([0.0, 0.0]))
+    assert picks == {(False, 0.25): 0.0, (True, 0.25): -0.1, (False, 0.45): 0.0, (True, 0.45): 0.0}
+    with pytest.raises(ValueError, match="lane_depth_tiebreak"):
+        StackConfig(lane_depth_tiebreak=True)
+    with pytest.raises(ValueError, match="lane_depth_margin"):
+        StackConfig(lane_offsets=offsets, lane_depth_tiebreak=True, lane_depth_margin=-0.01)
+
+
 @pytest.mark.parametrize("obstacles", ["not_steppable", "hazard"])
 def test_lane_choice_clears_both_foot_lines(obstacles):
     """``lane_offsets``: with a hole on the left foot's line ahead, the path moves to the offset nearest to 0
