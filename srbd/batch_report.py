@@ -8,7 +8,8 @@ directory holding run directories (a batch, or a sweep's ``OUT/runs``, e.g.
 all of them. For the batch this gives
 
 - the falls: how many, the 95 % Wilson interval of the rate and the terrain seeds that fell; with
-  ``--against`` (a second batch, the baseline), the baseline's and Fisher's exact test (two-sided) of the two;
+  ``--against`` (a second batch, the baseline), the baseline's and Fisher's exact test (two-sided) of the two,
+  and on the seeds both ran, the seeds only one of them falls on and the exact McNemar test of those;
 - the footholds on steppable cells (``walk.json``'s ``touchdown_log``; those landed without a map do not
   count): over every run and over the runs that walk;
 - the hole passages: a hole is *passed* when at least one foothold lands within ``reach`` m (0.35) of its
@@ -118,12 +119,13 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     dirs = _run_dirs(paths)
     if not dirs:
         raise FileNotFoundError(f"no walk.json under any of {list(map(str, paths))}")
-    fell_seeds, step_all, step_walk, passages, lanes = [], Counter(), Counter(), Counter(), []
+    seeds, fell_seeds, step_all, step_walk, passages, lanes = [], [], Counter(), Counter(), Counter(), []
     for d in dirs:
         record = json.loads((d / "walk.json").read_text())
         m, config = record["metrics"], record.get("config", {})
         rows = m["touchdown_log"]
         fell = bool(m["fell"])
+        seeds.append(config.get("terrain_seed"))
         if fell:
             fell_seeds.append(config.get("terrain_seed"))
         known = [r[8] for r in rows if r[8] is not None]  # None: no map when the foot landed
@@ -146,6 +148,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     rate, lo, hi = wilson_ci(falls, n)
     out = {"runs": n, "falls": falls, "fall_rate": rate, "fall_rate_ci95": [lo, hi],
            "fell_seeds": sorted(s for s in fell_seeds if s is not None),
+           "seeds": sorted(s for s in seeds if s is not None),
            "steppable_fraction": step_all["on"] / step_all["n"] if step_all["n"] else float("nan"),
            "steppable_fraction_walking": step_walk["on"] / step_walk["n"] if step_walk["n"] else float("nan"),
            "passages": {k: passages[k] for k in ("straddled", "straddled_fall_follows", "other",
@@ -163,6 +166,24 @@ def compare(batch: dict, baseline: dict) -> float:
     table = [[batch["falls"], batch["runs"] - batch["falls"]],
              [baseline["falls"], baseline["runs"] - baseline["falls"]]]
     return float(fisher_exact(table).pvalue)
+
+
+def paired(batch: dict, baseline: dict) -> dict | None:
+    """The two summaries paired by terrain seed (None when they share none): ``common`` seeds, the seeds
+    that fall ``only_batch`` and ``only_baseline``, and the exact McNemar test (two-sided binomial test of
+    the discordant seeds, p = 1 when there are none). Pairing removes the seeds' own difficulty, which
+    varies far more than the variants do."""
+    from scipy.stats import binomtest
+
+    common = sorted(set(batch["seeds"]) & set(baseline["seeds"]))
+    if not common:
+        return None
+    fa, fb = set(batch["fell_seeds"]), set(baseline["fell_seeds"])
+    only_a = [s for s in common if s in fa and s not in fb]
+    only_b = [s for s in common if s in fb and s not in fa]
+    k, n = len(only_a), len(only_a) + len(only_b)
+    return {"common": len(common), "only_batch": only_a, "only_baseline": only_b,
+            "mcnemar_p": float(binomtest(k, n).pvalue) if n else 1.0}
 
 
 def _print(name: str, s: dict) -> None:
@@ -198,6 +219,12 @@ def main(argv=None) -> dict:
         _print("baseline", result["baseline"])
         result["fisher_p"] = compare(result["batch"], result["baseline"])
         print(f"Fisher's exact test (two-sided) of the falls: p = {result['fisher_p']:.3f}")
+        pair = paired(result["batch"], result["baseline"])
+        if pair is not None:
+            result["paired"] = pair
+            print(f"paired by seed ({pair['common']} seeds in both): only the batch falls on "
+                  f"{pair['only_batch']}, only the baseline on {pair['only_baseline']}; exact McNemar "
+                  f"p = {pair['mcnemar_p']:.3f}")
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=1))
     return result

@@ -1,5 +1,5 @@
 """The batch report on synthetic runs: hole passages on a hand-made terrain, lane shares of a known reference,
-and the falls of two batches against an analytic Fisher test."""
+and the falls of two batches against an analytic Fisher test and exact McNemar test."""
 
 import json
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sim.terrain import Terrain
-from srbd.batch_report import PassageRules, batch_summary, hole_passages, lane_shares, main
+from srbd.batch_report import PassageRules, batch_summary, hole_passages, lane_shares, main, paired
 
 
 def _touchdowns(xs, ys, t0=1.0, period=0.33):
@@ -94,6 +94,15 @@ def test_batch_summary_counts_falls_and_footholds_and_compares_two_batches(tmp_p
     result = main([str(a), "--against", str(b), "--out", str(tmp_path / "r.json")])
     assert result["fisher_p"] == pytest.approx(1 / 3)
     assert json.loads((tmp_path / "r.json").read_text())["baseline"]["falls"] == 2
-    assert "p = 0.333" in capsys.readouterr().out
+    # paired: both seeds fall only in the baseline, McNemar's binomial p = 2 · (1/2)² = 1/2
+    assert result["paired"] == {"common": 2, "only_batch": [], "only_baseline": [1, 2], "mcnemar_p": 0.5}
+    out = capsys.readouterr().out
+    assert "p = 0.333" in out and "McNemar p = 0.500" in out
+    assert paired({"seeds": [1], "fell_seeds": []}, {"seeds": [2], "fell_seeds": [2]}) is None
+    # 8 discordant seeds, 1 against 7: p = 2 · (C(8,0) + C(8,1)) / 2⁸; seed 1 (both fall) does not count
+    many = paired({"seeds": list(range(10)), "fell_seeds": [0, 1]},
+                  {"seeds": list(range(10)), "fell_seeds": list(range(1, 9))})
+    assert many["only_baseline"] == [2, 3, 4, 5, 6, 7, 8] and many["mcnemar_p"] == pytest.approx(18 / 256)
+    assert many["only_batch"] == [0]
     with pytest.raises(FileNotFoundError, match="no walk.json"):
         batch_summary([a / "unfinished"])
