@@ -15,8 +15,10 @@ all of them. For the batch this gives
 - the hole passages: a hole is *passed* when at least one foothold lands within ``reach`` m (0.35) of its
   centre along x; the passage is *straddled* when two consecutive footholds, at least one of them in it,
   have that hole between them (``srbd.fall_events.straddles`` on a terrain with that hole alone), and is
-  *followed by a fall* when the run falls within ``after`` s (3) of the passage's last foothold. The holes
-  are the terrain's (``Terrain.holes``), rebuilt from each run's ``config``;
+  *followed by a fall* when the run falls within ``after`` s (3) of the passage's last foothold; with the
+  per-tick log, the passage has *a lane change under way* when the reference path's y moved by more than
+  1 cm in the 0.5 s before the CoM first reached the hole's centre x (``lane_change_at``). The holes are
+  the terrain's (``Terrain.holes``), rebuilt from each run's ``config``;
 - the lanes (needs the per-tick log): the share of the walking time (after the stack's start) the reference
   path's lateral offset ``xref`` y, taken from its value at the start, sits within 1 cm of each lane
   ``|offset|``, and between lanes (a change under way).
@@ -79,6 +81,19 @@ def hole_passages(terrain, touchdowns, fall_time: float | None, rules: PassageRu
     return out
 
 
+def lane_change_at(t, com_x, y_ref, x_at: float, window: float = 0.5, tol: float = 0.01) -> bool | None:
+    """Whether the reference path's y ``y_ref`` (m) moved by more than ``tol`` m over the ``window`` s
+    before the CoM x ``com_x`` (m) first reaches ``x_at`` (m): a lane change still under way there; None
+    when the CoM never gets there. ``t``, ``com_x``, ``y_ref``: (ticks,)."""
+    t, com_x, y_ref = (np.asarray(a, float) for a in (t, com_x, y_ref))
+    there = np.flatnonzero(com_x >= x_at)
+    if there.size == 0:
+        return None
+    j = int(there[0])
+    seen = y_ref[(t >= t[j] - window) & (t <= t[j])]
+    return bool(seen.max() - seen.min() > tol)
+
+
 def lane_shares(t, y_ref, start_time: float, offsets, tol: float = 0.01) -> dict[str, float]:
     """Share of the ticks at ``t >= start_time`` (s) on which ``|y_ref - y_ref(start)|`` (m) lies within
     ``tol`` of each lane ``|offset|`` (keys ``"0.15"``...), and ``"between"`` for the rest."""
@@ -132,18 +147,26 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         step_all.update(on=sum(map(bool, known)), n=len(known))
         if not fell:
             step_walk.update(on=sum(map(bool, known)), n=len(known))
+        stack = m.get("stack_config", {})
+        log = None
+        if (d / "log").is_dir() and stack.get("lane_offsets"):
+            log = read_log(d / "log", ("t", "x", "xref"))
+            if "xref" in log and "x" in log:
+                start = stack.get("standing_time", 0.0) + stack.get("weight_shift_time", 0.0)
+                lanes.append(lane_shares(log["t"], log["xref"][:, 1], start, stack["lane_offsets"]))
+            else:
+                log = None
         terrain = run_terrain(config)
         if terrain is not None and len(terrain.holes):
             for p in hole_passages(terrain, rows, m["time_to_fall_s"] if fell else None, rules, events):
                 kind = "straddled" if p["straddled"] else "other"
                 passages[kind] += 1
                 passages[kind + "_fall_follows"] += p["fall_follows"]
-        stack = m.get("stack_config", {})
-        if (d / "log").is_dir() and stack.get("lane_offsets"):
-            log = read_log(d / "log", ("t", "xref"))
-            if "xref" in log:
-                start = stack.get("standing_time", 0.0) + stack.get("weight_shift_time", 0.0)
-                lanes.append(lane_shares(log["t"], log["xref"][:, 1], start, stack["lane_offsets"]))
+                if log is not None:
+                    x0, x1 = terrain.holes[p["hole"]][:2]
+                    late = lane_change_at(log["t"], log["x"][:, 0], log["xref"][:, 1], 0.5 * (x0 + x1))
+                    passages[kind + "_lane_change"] += bool(late)
+                    passages[kind + "_logged"] += late is not None
     n, falls = len(dirs), len(fell_seeds)
     rate, lo, hi = wilson_ci(falls, n)
     out = {"runs": n, "falls": falls, "fall_rate": rate, "fall_rate_ci95": [lo, hi],
@@ -152,7 +175,8 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
            "steppable_fraction": step_all["on"] / step_all["n"] if step_all["n"] else float("nan"),
            "steppable_fraction_walking": step_walk["on"] / step_walk["n"] if step_walk["n"] else float("nan"),
            "passages": {k: passages[k] for k in ("straddled", "straddled_fall_follows", "other",
-                                                 "other_fall_follows")}}
+                                                 "other_fall_follows", "straddled_lane_change",
+                                                 "straddled_logged", "other_lane_change", "other_logged")}}
     if lanes:
         out["lane_shares_mean"] = {k: float(np.mean([s[k] for s in lanes])) for k in lanes[0]}
         out["lane_runs"] = len(lanes)
@@ -198,6 +222,11 @@ def _print(name: str, s: dict) -> None:
         print(f"  hole passages {total}: straddled {p['straddled']} ({100 * p['straddled'] / total:.0f} %), "
               f"{p['straddled_fall_follows']} followed by a fall; others {p['other']}, "
               f"{p['other_fall_follows']} followed by a fall")
+    if p["straddled_logged"] or p["other_logged"]:
+        share = [100 * p[k + "_lane_change"] / max(p[k + "_logged"], 1) for k in ("straddled", "other")]
+        print(f"  a lane change under way in the 0.5 s before the CoM reaches the hole's centre: "
+              f"straddled {p['straddled_lane_change']} of {p['straddled_logged']} ({share[0]:.0f} %), "
+              f"others {p['other_lane_change']} of {p['other_logged']} ({share[1]:.0f} %)")
     if "lane_shares_mean" in s:
         shares = ", ".join(f"{k} {100 * v:.1f} %" for k, v in s["lane_shares_mean"].items())
         print(f"  lane reference (mean over {s['lane_runs']} runs): {shares}")

@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 
 from sim.terrain import Terrain
-from srbd.batch_report import PassageRules, batch_summary, hole_passages, lane_shares, main, paired
+from srbd.batch_report import (
+    PassageRules,
+    batch_summary,
+    hole_passages,
+    lane_change_at,
+    lane_shares,
+    main,
+    paired,
+)
 
 
 def _touchdowns(xs, ys, t0=1.0, period=0.33):
@@ -65,6 +73,18 @@ def test_lane_shares_of_a_reference_that_dwells_on_known_lanes():
         lane_shares(t, y, 11.0, [0])
 
 
+def test_lane_change_at_tells_a_change_under_way_at_the_hole_from_one_finished_before():
+    t = np.arange(0.0, 10.0, 0.001)
+    com_x = 0.5 * t  # the CoM reaches x = 2 at t = 4 s
+    ramp = np.clip((t - 3.0) / 1.5, 0.0, 1.0) * 0.3  # a 0.3 m lane change from 3.0 s to 4.5 s
+    assert lane_change_at(t, com_x, ramp, 2.0) is True  # still moving in 3.5-4.0 s
+    assert lane_change_at(t, com_x, ramp, 1.0) is False  # x = 1 at 2 s: before it began
+    assert lane_change_at(t, com_x, ramp, 2.5) is False  # x = 2.5 at 5 s: over since 4.5 s
+    assert lane_change_at(t, com_x, ramp, 2.5, window=0.6) is True  # 4.4-5.0 s holds its last 0.02 m
+    assert lane_change_at(t, com_x, ramp, 2.5, window=0.6, tol=0.05) is False
+    assert lane_change_at(t, com_x, ramp, 6.0) is None  # the CoM never gets there
+
+
 def _write_run(d, seed, fell, steppable):
     d.mkdir(parents=True)
     rows = _touchdowns(np.arange(0.0, 3.0, 0.25), np.zeros(12))
@@ -106,3 +126,37 @@ def test_batch_summary_counts_falls_and_footholds_and_compares_two_batches(tmp_p
     assert many["only_batch"] == [0]
     with pytest.raises(FileNotFoundError, match="no walk.json"):
         batch_summary([a / "unfinished"])
+
+
+def test_batch_summary_counts_the_hole_passages_with_a_lane_change_under_way(tmp_path, capsys):
+    """A logged run on potholes seed 9 (its holes at least 0.45 m apart along x) whose reference path changes
+    lane just as the CoM reaches the first hole, and holds still for the others: one passage with a change
+    under way, of all the passages the CoM reaches."""
+    from sim.logging import TickLogger
+    from srbd.experiments.walk import make_terrain
+
+    terrain = make_terrain("potholes", 9)
+    centres = np.sort(0.5 * (terrain.holes[:, 0] + terrain.holes[:, 1]))
+    assert np.diff(centres).min() > 0.45
+    speed, end = 0.5, 2.0 * (centres[-1] + 0.5)  # the CoM walks past every hole
+    d = tmp_path / "batch" / "s9"
+    t = np.arange(0.0, end, 0.01)
+    reach = centres[0] / speed  # the CoM reaches the first hole's centre at this time
+    y_ref = np.clip((t - (reach - 1.0)) / 1.2, 0.0, 1.0) * 0.3  # 0.3 m from 1.0 s before until 0.2 s after
+    with TickLogger(d / "log") as log:
+        for k, tk in enumerate(t):
+            x = np.zeros(12)
+            x[0] = speed * tk
+            log.record(t=tk, x=x, xref=np.array([speed * tk, y_ref[k], 0.9]))
+    xs = np.arange(0.0, speed * end, 0.25)
+    rows = _touchdowns(xs, np.where(np.arange(xs.size) % 2 == 0, -0.1, 0.1), t0=0.0, period=0.5)
+    metrics = {"fell": False, "time_to_fall_s": None, "duration_s": float(end), "touchdown_log": rows,
+               "stack_config": {"lane_offsets": [0.0, 0.3], "standing_time": 0.0, "weight_shift_time": 0.0}}
+    (d / "walk.json").write_text(json.dumps({"config": {"terrain": "potholes", "terrain_seed": 9},
+                                             "metrics": metrics}))
+    p = batch_summary([tmp_path / "batch"])["passages"]
+    assert p["straddled"] + p["other"] == len(centres)
+    assert p["straddled_logged"] + p["other_logged"] == len(centres)
+    assert p["straddled_lane_change"] + p["other_lane_change"] == 1
+    main([str(tmp_path / "batch")])
+    assert "a lane change under way" in capsys.readouterr().out
