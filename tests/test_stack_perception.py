@@ -101,24 +101,32 @@ def test_lane_half_width_sets_the_foot_lines_the_lane_choice_clears():
         StackConfig(lane_half_width=-0.1)
 
 
+def _lane_case(hole_y: float, **config):
+    """A lane-choosing stack at the origin (``StackConfig(perception=True, **config)``) with
+    :func:`_publish_hole`'s map published; returns the stack, the map, its cell centres X, Y, the
+    not-steppable cells and the cells within the look-ahead."""
+    from srbd.stack import ControllerStack
+
+    stack = ControllerStack(StackConfig(perception=True, **config))
+    stack.home = np.array([0.0, 0.0])
+    pmap, X, Y, _ = _publish_hole(stack.perception.planner, hole_y)
+    blocked = pmap.height_map.known & ~pmap.steppable
+    ahead = (X >= -0.1) & (X <= stack.config.lane_lookahead)
+    return stack, pmap, X, Y, blocked, ahead
+
+
 def test_lane_line_tiebreak_leaves_a_lane_whose_foot_line_runs_into_the_hole():
     """``lane_line_tiebreak``: two lanes blocked by the clearance band at about the same distance (a tie);
     the first one's foot line itself meets the not-steppable cells soon, the other's stays clear (both
     checked by brute force over the cells the lines cross); without the field the tie keeps the first,
     with it the other wins. When the tie's pick is clear, nothing changes."""
-    from srbd.stack import ControllerStack
-
     offsets = (0.0, -0.05)
     picks = {}
     for tiebreak in (False, True):
         for hole_y in (0.3, 0.4):
-            stack = ControllerStack(StackConfig(perception=True, lane_offsets=offsets,
-                                                lane_line_tiebreak=tiebreak))
-            stack.home = np.array([0.0, 0.0])
-            pmap, X, Y, _ = _publish_hole(stack.perception.planner, hole_y)
-            blocked = pmap.height_map.known & ~pmap.steppable
+            stack, pmap, X, Y, blocked, ahead = _lane_case(hole_y, lane_offsets=offsets,
+                                                           lane_line_tiebreak=tiebreak)
             look = stack.config.lane_lookahead
-            ahead = (X >= -0.1) & (X <= look)
             half = stack.lane_half_width
 
             def clear_to(off, width, blocked=blocked, ahead=ahead, X=X, Y=Y, half=half, look=look):
@@ -145,20 +153,14 @@ def test_lane_depth_tiebreak_takes_the_lane_whose_foot_lines_run_least_deep_into
     force over the map's cells; two lanes blocked by the clearance band at about the same distance (a tie),
     the first one's foot line through the hole, the other's beside it: without the field the tie keeps the
     first, with it the shallower one wins. When the tie's pick is clear, nothing changes."""
-    from srbd.stack import ControllerStack
-
     offsets = (0.0, -0.1)
     picks = {}
     for tiebreak in (False, True):
         for hole_y in (0.25, 0.45):
-            stack = ControllerStack(StackConfig(perception=True, lane_offsets=offsets,
-                                                lane_depth_tiebreak=tiebreak))
-            stack.home = np.array([0.0, 0.0])
-            pmap, X, Y, _ = _publish_hole(stack.perception.planner, hole_y)
+            stack, pmap, X, Y, blocked, ahead = _lane_case(hole_y, lane_offsets=offsets,
+                                                           lane_depth_tiebreak=tiebreak)
             hm = pmap.height_map
-            blocked = hm.known & ~pmap.steppable
             look = stack.config.lane_lookahead
-            ahead = (X >= -0.1) & (X <= look)
             half = stack.lane_half_width
             free_xy = np.stack([X[~blocked], Y[~blocked]], -1)
 
