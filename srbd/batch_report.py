@@ -151,11 +151,11 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         log = None
         if (d / "log").is_dir() and stack.get("lane_offsets"):
             log = read_log(d / "log", ("t", "x", "xref"))
-            if "xref" in log and "x" in log:
+            if "xref" in log:
                 start = stack.get("standing_time", 0.0) + stack.get("weight_shift_time", 0.0)
                 lanes.append(lane_shares(log["t"], log["xref"][:, 1], start, stack["lane_offsets"]))
-            else:
-                log = None
+            if not ("xref" in log and "x" in log):
+                log = None  # no lane changes to count at the holes
         terrain = run_terrain(config)
         if terrain is not None and len(terrain.holes):
             for p in hole_passages(terrain, rows, m["time_to_fall_s"] if fell else None, rules, events):
