@@ -193,6 +193,10 @@ class StackConfig:
     move a foothold there) wins when it is shallower than the tie's pick by more than ``lane_depth_margin``
     m (when every lane is blocked the tie went by where the first obstacle is, not by how deep the lines
     run into it, and both lanes' lines often met the eroded cells within 6 cm of each other),
+    ``lane_keep_current`` (with ``lane_offsets``; off): the current lane, while it is nearly the clearest
+    (within ``lane_switch_margin``), is kept instead of moving towards 0 (just past a hole every lane is
+    clear and the path went back towards 0, and a change begun then, or soon after for the next hole, was
+    under way as the CoM reached that hole in most straddled passages: the nineteenth session),
     ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned (or boxed) by perception whose re-plan is
     infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
     weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe
@@ -293,6 +297,7 @@ class StackConfig:
     lane_line_tiebreak: bool = False
     lane_depth_tiebreak: bool = False
     lane_depth_margin: float = 0.03
+    lane_keep_current: bool = False
     pin_reach_slack: float = 0.0
     reach_slack_free: bool = False
     step_timing_advance: float = 0.0
@@ -392,7 +397,7 @@ class StackConfig:
             raise ValueError(f"lane_change_slowdown must be in (0, 1], got {self.lane_change_slowdown}")
         if self.lane_change_slowdown != 1.0 and (not self.lane_offsets or self.lane_planner != "offsets"):
             raise ValueError("lane_change_slowdown needs lane_offsets with lane_planner='offsets'")
-        for name in ("lane_sweep", "lane_line_tiebreak", "lane_depth_tiebreak"):
+        for name in ("lane_sweep", "lane_line_tiebreak", "lane_depth_tiebreak", "lane_keep_current"):
             if getattr(self, name) and (not self.lane_offsets or self.lane_planner != "offsets"):
                 raise ValueError(f"{name} needs lane_offsets with lane_planner='offsets'")
         if not (np.isfinite(self.lane_depth_margin) and self.lane_depth_margin >= 0):
@@ -1086,10 +1091,14 @@ class ControllerStack:
         best = max(clear)
         threshold = best - 0.05
         current = clear[candidates.index(self.lane_target)] if self.lane_target in candidates else None
-        if current is not None and current >= best - cfg.lane_switch_margin:
+        nearly_clearest = current is not None and current >= best - cfg.lane_switch_margin
+        if nearly_clearest:
             threshold = min(threshold, current)  # the current lane is nearly the clearest: keep it or go
             # towards 0 (a step edge crosses every lane; its jagged image must not shift the path)
-        d = next(d for d, c in zip(candidates, clear) if c >= threshold)
+        if nearly_clearest and cfg.lane_keep_current:
+            d = self.lane_target  # no return towards 0 just past a hole, to change again at the next one
+        else:
+            d = next(d for d, c in zip(candidates, clear) if c >= threshold)
         if cfg.lane_line_tiebreak:
             # the tie's lanes by how far their foot lines themselves stay clear; max keeps the first
             tie = [k for k, c in enumerate(clear) if c >= threshold]

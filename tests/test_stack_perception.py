@@ -193,6 +193,28 @@ def test_lane_depth_tiebreak_takes_the_lane_whose_foot_lines_run_least_deep_into
         StackConfig(lane_offsets=offsets, lane_depth_tiebreak=True, lane_depth_margin=-0.01)
 
 
+def test_lane_keep_current_keeps_a_clear_lane_instead_of_going_back_towards_0():
+    """``lane_keep_current``: on the lane 0.3 with every lane clear (a hole far off the lanes' lines, at
+    y = -0.9 m), the defaults go back to 0 and the field keeps 0.3; with a hole on 0.3's foot lines
+    (checked by brute force over the cells), both leave it for the same lane."""
+    offsets = (0.0, 0.15, -0.15, 0.3, -0.3)
+    picks = {}
+    for keep in (False, True):
+        for hole_y in (-0.9, 0.3):
+            stack, pmap, X, Y, blocked, ahead = _lane_case(hole_y, lane_offsets=offsets,
+                                                           lane_keep_current=keep)
+            stack.lane_target = stack.lane_offset = 0.3
+            half = stack.lane_half_width
+            on_lines = ahead & blocked & ((np.abs(Y - (0.3 + half)) <= stack.config.lane_clearance)
+                                          | (np.abs(Y - (0.3 - half)) <= stack.config.lane_clearance))
+            assert on_lines.any() == (hole_y == 0.3)
+            picks[keep, hole_y] = stack.choose_lane(stack.config.start_time, np.array([0.0, 0.0]))
+    assert picks[False, -0.9] == 0.0 and picks[True, -0.9] == 0.3
+    assert picks[False, 0.3] == picks[True, 0.3] != 0.3
+    with pytest.raises(ValueError, match="lane_keep_current needs lane_offsets"):
+        StackConfig(lane_keep_current=True)
+
+
 @pytest.mark.parametrize("obstacles", ["not_steppable", "hazard"])
 def test_lane_choice_clears_both_foot_lines(obstacles):
     """``lane_offsets``: with a hole on the left foot's line ahead, the path moves to the offset nearest to 0
