@@ -6,6 +6,12 @@ import pytest
 from srbd.stack import PerceptionModule, StackConfig
 
 
+def _near_foot_lines(Y, y: float, half: float, width: float):
+    """(ny, nx) bool: the cells within ``width`` (m) of either foot line of a path at ``y`` whose feet are
+    ``half`` (m) either side of it (brute force over the cell centres ``Y``)."""
+    return (np.abs(Y - (y + half)) <= width) | (np.abs(Y - (y - half)) <= width)
+
+
 def _publish_hole(planner, hole_y: float):
     """Publish on ``planner`` a map of flat ground (z = 0) round (0.5, 0) with one 25 cm square hole, 5 cm
     deep, centred at (0.6, ``hole_y``); returns the published map, its cell centres X, Y and the hole's
@@ -90,8 +96,7 @@ def test_lane_half_width_sets_the_foot_lines_the_lane_choice_clears():
         assert stack.lane_half_width == pytest.approx(lines)
 
         def free(off, lines=lines, clearance=clearance, blocked=blocked, Y=Y):
-            return not blocked[(np.abs(Y - (off + lines)) <= clearance)
-                               | (np.abs(Y - (off - lines)) <= clearance)].any()
+            return not blocked[_near_foot_lines(Y, off, lines, clearance)].any()
 
         chosen[half] = (stack.choose_lane(stack.config.start_time, np.array([0.0, 0.0])),
                         [o for o in offsets if free(o)])
@@ -130,8 +135,7 @@ def test_lane_line_tiebreak_leaves_a_lane_whose_foot_line_runs_into_the_hole():
             half = stack.lane_half_width
 
             def clear_to(off, width, blocked=blocked, ahead=ahead, X=X, Y=Y, half=half, look=look):
-                cells = ahead & blocked & ((np.abs(Y - (off + half)) <= width)
-                                           | (np.abs(Y - (off - half)) <= width))
+                cells = ahead & blocked & _near_foot_lines(Y, off, half, width)
                 return min(X[cells].min(), look) if cells.any() else look
 
             band = [clear_to(o, stack.config.lane_clearance) for o in offsets]
@@ -164,16 +168,13 @@ def test_lane_depth_tiebreak_takes_the_lane_whose_foot_lines_run_least_deep_into
             half = stack.lane_half_width
             free_xy = np.stack([X[~blocked], Y[~blocked]], -1)
 
-            def lines(off, width, half=half, X=X, Y=Y):
-                return (np.abs(Y - (off + half)) <= width) | (np.abs(Y - (off - half)) <= width)
-
-            def depth(off, blocked=blocked, ahead=ahead, free_xy=free_xy, X=X, Y=Y, hm=hm):
-                cells = ahead & blocked & lines(off, 0.5 * hm.cell_size)
+            def depth(off, blocked=blocked, ahead=ahead, free_xy=free_xy, X=X, Y=Y, hm=hm, half=half):
+                cells = ahead & blocked & _near_foot_lines(Y, off, half, 0.5 * hm.cell_size)
                 pts = np.stack([X[cells], Y[cells]], -1)
                 return max((np.linalg.norm(free_xy - p, axis=1).min() for p in pts), default=0.0)
 
-            def clear_to(off, blocked=blocked, ahead=ahead, X=X, look=look, stack=stack):
-                cells = ahead & blocked & lines(off, stack.config.lane_clearance)
+            def clear_to(off, blocked=blocked, ahead=ahead, X=X, Y=Y, look=look, stack=stack, half=half):
+                cells = ahead & blocked & _near_foot_lines(Y, off, half, stack.config.lane_clearance)
                 return min(X[cells].min(), look) if cells.any() else look
 
             got = stack.lane_depths(stack.config.start_time, np.array([0.0, 0.0]), pmap, offsets)
@@ -205,8 +206,7 @@ def test_lane_keep_current_keeps_a_clear_lane_instead_of_going_back_towards_0():
                                                            lane_keep_current=keep)
             stack.lane_target = stack.lane_offset = 0.3
             half = stack.lane_half_width
-            on_lines = ahead & blocked & ((np.abs(Y - (0.3 + half)) <= stack.config.lane_clearance)
-                                          | (np.abs(Y - (0.3 - half)) <= stack.config.lane_clearance))
+            on_lines = ahead & blocked & _near_foot_lines(Y, 0.3, half, stack.config.lane_clearance)
             assert on_lines.any() == (hole_y == 0.3)
             picks[keep, hole_y] = stack.choose_lane(stack.config.start_time, np.array([0.0, 0.0]))
     assert picks[False, -0.9] == 0.0 and picks[True, -0.9] == 0.3
@@ -238,8 +238,7 @@ def test_lane_choice_clears_both_foot_lines(obstacles):
     ahead = (X >= -0.1) & (X <= stack.config.lane_lookahead)
 
     def free(off):
-        lines = (np.abs(Y - (off + half)) <= 0.06) | (np.abs(Y - (off - half)) <= 0.06)
-        return not blocked[ahead & lines].any()
+        return not blocked[ahead & _near_foot_lines(Y, off, half, 0.06)].any()
 
     assert not free(0.0) and free(d)
     assert all(not free(o) for o in offsets if abs(o) < abs(d))
@@ -249,8 +248,8 @@ def test_lane_choice_clears_both_foot_lines(obstacles):
     far = ControllerStack(StackConfig(perception=True, lane_offsets=(0.0, 0.45), lane_obstacles="hazard"))
     far.home = np.array([0.0, 0.0])
     far.perception.planner._map = pmap
-    bands = (np.abs(Y - (0.45 + half)) <= 0.06) | (np.abs(Y - (0.45 - half)) <= 0.06)
-    assert not planner.hazard()[ahead & bands].any() and Y.max() < 0.45 + half + 0.06
+    assert not planner.hazard()[ahead & _near_foot_lines(Y, 0.45, half, 0.06)].any()
+    assert Y.max() < 0.45 + half + 0.06
     assert far.choose_lane(t0, np.array([0.0, 0.0])) == 0.0
     # ... whatever width is checked: its bare foot lines (0.45 + half < Y.max) are on the map
     assert 0.45 + half < Y.max()
@@ -315,8 +314,7 @@ def test_lane_sweep_checks_the_foot_lines_of_the_change_itself():
             hit = None
             for k in range(0, 201):  # every 10 ms, 5 mm of the walk
                 x, y = trace.reference_xy(t0 + 0.01 * k)
-                near = blocked & (np.abs(X - x) <= 0.01) & ((np.abs(Y - (y + half)) <= clearance)
-                                                            | (np.abs(Y - (y - half)) <= clearance))
+                near = blocked & (np.abs(X - x) <= 0.01) & _near_foot_lines(Y, y, half, clearance)
                 if near.any():
                     hit = x - com_x
                     break
@@ -550,8 +548,7 @@ def _foot_lines_blocked(blocked, X, Y, x, y, half, clearance, dx, cell):
     """An obstacle cell overlapping the slice at ``x`` (± dx/2) within ``clearance`` of either foot line of
     a CoM at ``y`` (brute force over the map's cells)."""
     in_slice = blocked & (np.abs(X - x) < (dx + cell) / 2 - 1e-6)
-    lines = (np.abs(Y - (y + half)) <= clearance) | (np.abs(Y - (y - half)) <= clearance)
-    return bool((in_slice & lines).any())
+    return bool((in_slice & _near_foot_lines(Y, y, half, clearance)).any())
 
 
 def _path_graph_cost(stack, pmap, com_xy):
