@@ -21,7 +21,8 @@ all of them. For the batch this gives
   the terrain's (``Terrain.holes``), rebuilt from each run's ``config``;
 - the lanes (needs the per-tick log): the share of the walking time (after the stack's start) the reference
   path's lateral offset ``xref`` y, taken from its value at the start, sits within 1 cm of each lane
-  ``|offset|``, and between lanes (a change under way).
+  ``|offset|``, and between lanes (a change under way); and the lane moves (``lane_moves``: the
+  reference's y from one rest of 0.2 s to the next), with how many end back on lane 0.
 """
 
 from __future__ import annotations
@@ -114,6 +115,25 @@ def lane_shares(t, y_ref, start_time: float, offsets, tol: float = 0.01) -> dict
     return shares
 
 
+def lane_moves(t, y_ref, start_time: float, rest: float = 0.2, tol: float = 1e-6) -> list[tuple]:
+    """The moves of the reference path's y ``y_ref`` (m, from its value at ``start_time`` s on): a move is
+    the ticks over which y changes by more than ``tol`` m a tick, until it rests for ``rest`` s (a shorter
+    pause is within the move); one ``(t_start, y_from, y_to)`` (s, m, m; y from its start value) each.
+    ``t``, ``y_ref``: (ticks,)."""
+    t, y = np.asarray(t, float), np.asarray(y_ref, float)
+    sel = t >= start_time
+    if not sel.any():
+        raise ValueError(f"no tick at or after the start time {start_time} s")
+    t, y = t[sel], y[sel] - y[sel][0]
+    steps = np.flatnonzero(np.abs(np.diff(y)) > tol)  # y moves from tick i to i + 1
+    if steps.size == 0:
+        return []
+    split = np.flatnonzero(t[steps[1:]] - t[steps[:-1] + 1] >= rest)  # the still time between two steps
+    first = np.r_[steps[0], steps[split + 1]]
+    last = np.r_[steps[split], steps[-1]] + 1
+    return [(float(t[a]), float(y[a]), float(y[b])) for a, b in zip(first, last)]
+
+
 def _run_dirs(paths) -> list[Path]:
     """Run directories: each path with a ``walk.json``, or each sub-directory of a batch directory."""
     dirs = []
@@ -135,6 +155,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     if not dirs:
         raise FileNotFoundError(f"no walk.json under any of {list(map(str, paths))}")
     seeds, fell_seeds, step_all, step_walk, passages, lanes = [], [], Counter(), Counter(), Counter(), []
+    moves = Counter()
     for d in dirs:
         record = json.loads((d / "walk.json").read_text())
         m, config = record["metrics"], record.get("config", {})
@@ -154,6 +175,8 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
             if "xref" in log:
                 start = stack.get("standing_time", 0.0) + stack.get("weight_shift_time", 0.0)
                 lanes.append(lane_shares(log["t"], log["xref"][:, 1], start, stack["lane_offsets"]))
+                run_moves = lane_moves(log["t"], log["xref"][:, 1], start)
+                moves.update(n=len(run_moves), to_0=sum(abs(m[2]) <= 0.01 for m in run_moves))
             if not ("xref" in log and "x" in log):
                 log = None  # no lane changes to count at the holes
         terrain = run_terrain(config)
@@ -180,6 +203,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     if lanes:
         out["lane_shares_mean"] = {k: float(np.mean([s[k] for s in lanes])) for k in lanes[0]}
         out["lane_runs"] = len(lanes)
+        out["lane_moves"], out["lane_moves_to_0"] = moves["n"], moves["to_0"]
     return out
 
 
@@ -230,6 +254,8 @@ def _print(name: str, s: dict) -> None:
     if "lane_shares_mean" in s:
         shares = ", ".join(f"{k} {100 * v:.1f} %" for k, v in s["lane_shares_mean"].items())
         print(f"  lane reference (mean over {s['lane_runs']} runs): {shares}")
+        print(f"  lane moves {s['lane_moves']} ({s['lane_moves'] / s['lane_runs']:.1f} a run), "
+              f"{s['lane_moves_to_0']} of them back to lane 0")
 
 
 def main(argv=None) -> dict:

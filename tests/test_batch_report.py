@@ -12,6 +12,7 @@ from srbd.batch_report import (
     batch_summary,
     hole_passages,
     lane_change_at,
+    lane_moves,
     lane_shares,
     main,
     paired,
@@ -85,6 +86,27 @@ def test_lane_change_at_tells_a_change_under_way_at_the_hole_from_one_finished_b
     assert lane_change_at(t, com_x, ramp, 6.0) is None  # the CoM never gets there
 
 
+def test_lane_moves_are_the_reference_path_between_rests():
+    """A hand-made reference y (m): still to 1 s, 0.3 m at 0.2 m/s (1.0-2.5 s), still for 1 s, back to 0 at
+    0.2 m/s with a 0.1 s pause half-way (one move: the pause is shorter than the 0.2 s rest), still, then
+    0.15 m at the end of the log with no rest after it (a move too)."""
+    t = np.arange(0.0, 12.0, 0.001)
+    up = np.clip((t - 1.0) * 0.2, 0.0, 0.3)
+    down = np.clip((t - 3.5) * 0.2, 0.0, 0.15) + np.clip((t - 4.35) * 0.2, 0.0, 0.15)
+    end = np.clip((t - 11.5) * 0.4, 0.0, 0.15)
+    y = 0.7 + up - down + end  # the path's own y 0.7 m: moves are from it
+    got = lane_moves(t, y, 0.5)
+    assert len(got) == 3
+    want = [(1.0, 0.0, 0.3), (3.5, 0.3, 0.0), (11.5, 0.0, 0.15)]
+    for (t0, a, b), (wt, wa, wb) in zip(got, want):
+        assert t0 == pytest.approx(wt, abs=2e-3) and a == pytest.approx(wa, abs=1e-3)
+        assert b == pytest.approx(wb, abs=1e-3)
+    assert lane_moves(t, y, 0.5, rest=0.05)[1][2] == pytest.approx(0.15, abs=1e-3)  # the pause splits it
+    assert lane_moves(t, np.full_like(t, 0.2), 0.0) == []
+    with pytest.raises(ValueError, match="start time"):
+        lane_moves(t, y, 13.0)
+
+
 def _write_run(d, seed, fell, steppable):
     d.mkdir(parents=True)
     rows = _touchdowns(np.arange(0.0, 3.0, 0.25), np.zeros(12))
@@ -154,9 +176,12 @@ def test_batch_summary_counts_the_hole_passages_with_a_lane_change_under_way(tmp
                "stack_config": {"lane_offsets": [0.0, 0.3], "standing_time": 0.0, "weight_shift_time": 0.0}}
     (d / "walk.json").write_text(json.dumps({"config": {"terrain": "potholes", "terrain_seed": 9},
                                              "metrics": metrics}))
-    p = batch_summary([tmp_path / "batch"])["passages"]
+    summary = batch_summary([tmp_path / "batch"])
+    assert (summary["lane_moves"], summary["lane_moves_to_0"]) == (1, 0)  # the one change, to 0.3
+    p = summary["passages"]
     assert p["straddled"] + p["other"] == len(centres)
     assert p["straddled_logged"] + p["other_logged"] == len(centres)
     assert p["straddled_lane_change"] + p["other_lane_change"] == 1
     main([str(tmp_path / "batch")])
-    assert "a lane change under way" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "a lane change under way" in out and "lane moves 1 (1.0 a run), 0 of them back to lane 0" in out
