@@ -176,7 +176,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
                 start = stack.get("standing_time", 0.0) + stack.get("weight_shift_time", 0.0)
                 lanes.append(lane_shares(log["t"], log["xref"][:, 1], start, stack["lane_offsets"]))
                 run_moves = lane_moves(log["t"], log["xref"][:, 1], start)
-                moves.update(n=len(run_moves), to_0=sum(abs(m[2]) <= 0.01 for m in run_moves))
+                moves.update(n=len(run_moves), to_0=sum(abs(move[2]) <= 0.01 for move in run_moves))
             if not ("xref" in log and "x" in log):
                 log = None  # no lane changes to count at the holes
         terrain = run_terrain(config)
