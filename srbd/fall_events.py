@@ -15,7 +15,11 @@ of one that walks, the same length of exposure):
 - ``straddle``: two consecutive footholds with a hole between them: the ground somewhere on the segment
   joining them, more than ``foot_clearance`` m (0.03) from either foot, lies more than ``straddle_depth`` m
   (0.02) below the ground under the lower foot (needs the terrain: rebuilt from the run's ``config``,
-  ``terrain`` and ``terrain_seed``, as ``srbd.experiments.walk.make_terrain`` builds it).
+  ``terrain`` and ``terrain_seed``, as ``srbd.experiments.walk.make_terrain`` builds it);
+- ``unloaded_stance``: a single stance in which the stance foot's measured normal force stays below
+  ``unloaded_force`` N (60, a fifth of the weight) for ``unloaded_time`` s (0.04) or longer, not counting
+  its first ``unloaded_grace`` s (0.05, the foot loading after touchdown): the robot hops or its stance leg
+  loses the ground, and no lateral force holds the CoM (needs the per-tick log).
 
 A fall is filed under its earliest event. The summary counts that, how many falls show each event, and how
 many walking runs show it (an event as common in the runs that walk says little about the falls).
@@ -32,13 +36,14 @@ from pathlib import Path
 import numpy as np
 
 EVENTS = ("wide_step", "crossed_step", "unsteppable_foothold", "late_touchdown", "mpc_failure_streak",
-          "straddle")
+          "straddle", "unloaded_stance")
 
 
 @dataclass(frozen=True)
 class EventRules:
     """Thresholds of the events: ``wide`` (m), ``crossed`` (m), ``late`` (s), ``streak`` (solves),
-    ``straddle_depth`` and ``foot_clearance`` (m)."""
+    ``straddle_depth`` and ``foot_clearance`` (m), ``unloaded_force`` (N), ``unloaded_time`` and
+    ``unloaded_grace`` (s)."""
 
     wide: float = 0.6
     crossed: float = 0.05
@@ -46,12 +51,17 @@ class EventRules:
     streak: int = 3
     straddle_depth: float = 0.02
     foot_clearance: float = 0.03
+    unloaded_force: float = 60.0
+    unloaded_time: float = 0.04
+    unloaded_grace: float = 0.05
 
     def __post_init__(self):
         if not (self.wide > 0 and self.late > 0 and self.streak >= 1 and np.isfinite(self.crossed)
-                and self.straddle_depth > 0 and self.foot_clearance >= 0):
+                and self.straddle_depth > 0 and self.foot_clearance >= 0 and self.unloaded_force > 0
+                and self.unloaded_time > 0 and self.unloaded_grace >= 0):
             raise ValueError("EventRules needs wide > 0, late > 0, streak >= 1, finite crossed, "
-                             f"straddle_depth > 0, foot_clearance >= 0: {self}")
+                             "straddle_depth > 0, foot_clearance >= 0, unloaded_force > 0, "
+                             f"unloaded_time > 0, unloaded_grace >= 0: {self}")
 
 
 def straddles(terrain, a, b, rules: EventRules = EventRules(), samples: int = 41) -> bool:
@@ -78,6 +88,30 @@ def failure_streak_times(t, solved, ok, streak: int) -> list[float]:
         run = 0 if good > 0.5 else run + 1
         if run == streak:
             times.append(float(t_))
+    return times
+
+
+def unloaded_stance_times(t, mode, normal_force, rules: EventRules = EventRules()) -> list[float]:
+    """Start times (s) of the single stances with an unloaded stretch (``unloaded_stance`` in the module
+    docstring). ``t`` (ticks,) s; ``mode`` (ticks,) +1 left stance, -1 right, 0 double support;
+    ``normal_force`` (ticks, 2) N, measured on the left and right foot."""
+    t, mode, normal_force = np.asarray(t, float), np.asarray(mode, float), np.asarray(normal_force, float)
+    if len(t) < 2:
+        return []
+    dt = float(np.median(np.diff(t)))
+    starts = np.flatnonzero(np.diff(mode, prepend=np.nan) != 0)
+    ends = np.append(starts[1:], len(t))
+    times = []
+    for a, b in zip(starts, ends):
+        if mode[a] == 0:
+            continue
+        fz = normal_force[a:b, 0 if mode[a] > 0 else 1]
+        low = (fz < rules.unloaded_force) & (t[a:b] >= t[a] + rules.unloaded_grace)
+        # the longest run of unloaded ticks
+        edges = np.diff(np.concatenate([[0], low.astype(int), [0]]))
+        runs = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+        if len(runs) and runs.max() * dt >= rules.unloaded_time - 1e-9:
+            times.append(float(t[a]))
     return times
 
 
@@ -113,6 +147,11 @@ def run_events(metrics: dict, log: dict | None = None, window: float = 5.0,
                    if s >= start]
         if streaks:
             events["mpc_failure_streak"] = streaks[0]
+    if log and "force" in log and "mode" in log:
+        unloaded = [s for s in unloaded_stance_times(log["t"], log["mode"], log["force"][:, :, 2], rules)
+                    if start <= s <= end]
+        if unloaded:
+            events["unloaded_stance"] = unloaded[0]
     return dict(sorted(events.items(), key=lambda kv: kv[1]))
 
 
@@ -140,7 +179,8 @@ def classify(run_dirs, window: float = 5.0, rules: EventRules = EventRules()) ->
             continue
         record = json.loads(path.read_text())
         metrics = record["metrics"]
-        log = read_log(d / "log", ("t", "mpc_solved", "mpc_ok")) if (d / "log").is_dir() else None
+        log = (read_log(d / "log", ("t", "mpc_solved", "mpc_ok", "mode", "force")) if (d / "log").is_dir()
+               else None)
         events = run_events(metrics, log, window, rules, run_terrain(record.get("config", {})))
         runs[str(d)] = {"fell": bool(metrics["fell"]), "time_to_fall_s": metrics.get("time_to_fall_s"),
                         "terrain": metrics.get("terrain"), "has_log": bool(log), "events": events}

@@ -13,6 +13,7 @@ from srbd.fall_events import (
     run_events,
     run_terrain,
     straddles,
+    unloaded_stance_times,
 )
 
 
@@ -51,6 +52,37 @@ def test_failure_streak_times_marks_the_streak_th_consecutive_failure():
     assert failure_streak_times(t, np.ones(10), ok, 3) == [pytest.approx(0.06)]
     assert failure_streak_times(t, np.ones(10), ok, 2) == [pytest.approx(0.04), pytest.approx(0.14)]
     assert failure_streak_times(t, np.zeros(10), ok, 1) == []  # no solve, no failure
+
+
+def _stance_log(unloaded=((2, 0.06, 0.08),), period=0.33, n=10, dt=0.0005):
+    """Alternating single stances (left first) of ``period`` s from t = 0 with the stance foot loaded to
+    300 N and the swing foot at 0; ``unloaded``: (stance index, start s into it, length s) at 10 N."""
+    t = np.arange(0.0, n * period, dt)
+    k = np.minimum((t / period).astype(int), n - 1)
+    mode = np.where(k % 2 == 0, 1.0, -1.0)
+    force = np.zeros((len(t), 2, 3))
+    force[k % 2 == 0, 0, 2] = 300.0
+    force[k % 2 == 1, 1, 2] = 300.0
+    for i, start, length in unloaded:
+        sel = (k == i) & (t >= i * period + start) & (t < i * period + start + length)
+        force[sel, 0 if i % 2 == 0 else 1, 2] = 10.0
+    return {"t": t, "mode": mode, "force": force, "mpc_solved": np.zeros_like(t), "mpc_ok": np.ones_like(t)}
+
+
+def test_unloaded_stance_is_a_stance_whose_foot_loses_its_load_past_the_grace_time():
+    log = _stance_log(((2, 0.06, 0.08), (5, 0.10, 0.03), (7, 0.0, 0.045), (8, 0.0, 0.10)))
+    times = unloaded_stance_times(log["t"], log["mode"], log["force"][:, :, 2])
+    # stance 2: 80 ms unloaded; stance 5: 30 ms (too short); stance 7: unloaded only in its grace time;
+    # stance 8: 100 ms from touchdown, 50 ms of it past the grace time
+    assert times == [pytest.approx(2 * 0.33), pytest.approx(8 * 0.33)]
+    assert unloaded_stance_times(log["t"], log["mode"], log["force"][:, :, 2],
+                                 EventRules(unloaded_time=0.025)) == pytest.approx([0.66, 1.65, 2.64])
+    # double support (mode 0) is never a stance; the swing foot's zero force is not the stance foot's
+    assert unloaded_stance_times(log["t"], np.zeros_like(log["t"]), log["force"][:, :, 2]) == []
+    fell = {"fell": True, "time_to_fall_s": 3.3, "duration_s": 3.3, "touchdown_log": _touchdowns(2)}
+    assert run_events(fell, log, window=3.0)["unloaded_stance"] == pytest.approx(0.66)
+    assert run_events(fell, log, window=1.0)["unloaded_stance"] == pytest.approx(2.64)  # stance 8 only
+    assert "unloaded_stance" not in run_events(fell, log, window=0.5)
 
 
 def test_run_events_finds_each_placed_event_and_respects_the_window():
