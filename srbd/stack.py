@@ -92,8 +92,11 @@ class StackConfig:
     Start-up: ``standing_time`` (s of double-support standing), ``weight_shift_time`` (s moving the CoM over
     the first stance foot), ``shift_fraction`` (0: stay at the middle, 1: over the foot), ``first_stance``.
     Low level: ``stance_force`` ("jacobian": the report's ``τ = −Jᵀf`` on the stance leg; "track": force
-    objective in the OSC; "none"), ``w_force``, ``com_tracking`` (the OSC also tracks the MPC's planned CoM
-    along the heading in single stance; off = the report: orientation, CoM height and swing foot only),
+    objective in the OSC; "none"), ``w_force``, ``osc_friction`` (the OSC's friction coefficient: its
+    inscribed pyramid bounds each contact point's |f_x|, |f_y| by ``osc_friction``/√2 · f_z; the default 0.6
+    against the MPC's cone of 0.7 and the simulated 1.0), ``com_tracking`` (the OSC also tracks the MPC's
+    planned CoM along the heading in single stance; off = the report: orientation, CoM height and swing
+    foot only),
     ``height_from_plan`` (the OSC's CoM height target is the MPC plan's CoM height now instead of the stance
     foot height + the nominal height, which steps by the terrain step at a stance switch),
     ``swing_height`` (m), ``swing_apex_above_higher`` (the apex is ``swing_height`` above the higher of the
@@ -254,6 +257,7 @@ class StackConfig:
     first_stance: str = "left"
     stance_force: str = "jacobian"
     w_force: float = 1e-3
+    osc_friction: float = 0.6
     com_tracking: bool = False
     height_from_plan: bool = False
     swing_height: float = 0.08
@@ -446,6 +450,8 @@ class StackConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not (self.w_force >= 0 and np.isfinite(self.w_force)):
             raise ValueError(f"w_force must be >= 0, got {self.w_force}")
+        if not (np.isfinite(self.osc_friction) and self.osc_friction > 0):
+            raise ValueError(f"osc_friction must be > 0, got {self.osc_friction}")
         if not (np.isfinite(self.touchdown_force_ramp) and self.touchdown_force_ramp >= 0):
             raise ValueError(f"touchdown_force_ramp must be >= 0 s, got {self.touchdown_force_ramp}")
 
@@ -965,7 +971,8 @@ class ControllerStack:
         self.model = SrbdModel(self.params)  # the report's nominal model: estimator labels
         self.mpc_model = SrbdModel(self.params, variant=config.model_variant)
         osc_cfg = OscConfig(stance_force=config.stance_force, w_force=config.w_force,
-                            swing_height=config.swing_height, impact_invariant=config.impact_invariant,
+                            friction=config.osc_friction, swing_height=config.swing_height,
+                            impact_invariant=config.impact_invariant,
                             swing_step_profile=config.swing_step_profile,
                             swing_down_speed=config.swing_down_speed,
                             w_com_sagittal=1.0 if config.com_tracking else 0.0)

@@ -59,7 +59,7 @@ def test_stack_config_validation():
     for name, bad in (("foothold_search_radius", 0.0), ("foothold_fallback_radius", -0.1),
                       ("foothold_min_width", -0.01), ("foothold_retries", 1.5), ("foothold_region", -1.0),
                       ("lane_lookahead", 0.0), ("lateral_error_limit", float("nan")),
-                      ("swing_down_speed", 0.0), ("touchdown_force_ramp", -0.01)):
+                      ("swing_down_speed", 0.0), ("touchdown_force_ramp", -0.01), ("osc_friction", 0.0)):
         with pytest.raises(ValueError, match=name):
             StackConfig(**{name: bad})
     lanes = stack_config("lane_offsets=0;0.15;-0.15,lateral_error_limit=0.1")
@@ -71,12 +71,13 @@ def test_stack_config_validation():
     assert StackConfig().start_time == pytest.approx(1.1)
 
 
-def test_swing_down_speed_reaches_the_osc():
+def test_swing_down_speed_and_osc_friction_reach_the_osc():
     from ocp.osc import OscConfig
 
-    assert StackConfig().swing_down_speed == OscConfig().swing_down_speed  # the default is the OSC's
-    stack = ControllerStack(stack_config("swing_down_speed=1.0"))
-    assert stack.osc.config.swing_down_speed == 1.0
+    assert StackConfig().swing_down_speed == OscConfig().swing_down_speed  # the defaults are the OSC's
+    assert StackConfig().osc_friction == OscConfig().friction
+    stack = ControllerStack(stack_config("swing_down_speed=1.0,osc_friction=0.9"))
+    assert stack.osc.config.swing_down_speed == 1.0 and stack.osc.config.friction == 0.9
 
 
 def test_run_reaches_mpc_and_records(short_run):
