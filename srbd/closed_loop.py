@@ -80,10 +80,17 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch
 # the body, and with the CoM 0.25-0.45 m off the path the far lanes' foot lines on the other side were in
 # its eroded edge or off it, so never clear (potholes seed 130); 10 of 80 fall on seeds 120-199 against 17
 # of 80 with 0.8 m (eighteenth session, Fisher p = 0.20; add perception_map_extent=2.4;1.6 to reproduce).
+# The OSC weighs the MPC's stance wrench ten times more (w_force 0.01, not 1e-3): on a foot placed 0.25-0.4 m
+# beside the CoM round a hole the stance hip-roll motor saturates, and the OSC pushed up to twice the normal
+# force the MPC asked, so the robot hopped off its stance foot and lost lateral control (a stance foot below
+# 60 N for 40 ms came before 18 of 19 potholes falls); with it the normal force follows the plan's with a
+# 90th-percentile error of 46 N, not 76 N, half as many runs have such a stance, and 10 of 120 runs fall on
+# seeds 160-279 against 15 (twenty-second session; fewer on each of the three sets, paired McNemar p = 0.40,
+# not established; add w_force=0.001 to reproduce the earlier defaults). Flat ground and pushes: no change.
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
                 "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1,"
-                "perception_map_extent=2.4;2.0,perception_map_offset=0.4;0,lane_lookahead=1.5")
+                "perception_map_extent=2.4;2.0,perception_map_offset=0.4;0,lane_lookahead=1.5,w_force=0.01")
 # Lanes judged on the terrain's hazard cells (not on ~steppable, whose eroded map edge made the outer lanes
 # look blocked), 12 cm clear (the old 6 cm plus the 6 cm foot disc ~steppable included), switching only for a
 # lane 0.2 m clearer (a step edge crosses every lane): the principled variant. Over potholes seeds 0-19 it
