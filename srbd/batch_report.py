@@ -22,7 +22,11 @@ all of them. For the batch this gives
 - the lanes (needs the per-tick log): the share of the walking time (after the stack's start) the reference
   path's lateral offset ``xref`` y, taken from its value at the start, sits within 1 cm of each lane
   ``|offset|``, and between lanes (a change under way); and the lane moves (``lane_moves``: the
-  reference's y from one rest of 0.2 s to the next), with how many end back on lane 0.
+  reference's y from one rest of 0.2 s to the next), with how many end back on lane 0;
+- the stance force (needs the per-tick log): the runs with an unloaded stance after the stack's start
+  (``srbd.fall_events.unloaded_stance_times``) and how many such stances, and how closely the stance foot's
+  measured normal force follows the MPC's (``stance_force_errors``: the median and 90th percentile of
+  |f_z − u_z| over every single-stance tick of every run, N).
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from srbd.fall_events import EventRules, run_terrain, straddles
+from srbd.fall_events import EventRules, run_terrain, straddles, unloaded_stance_times
 
 DEFAULT_EVENT_RULES = EventRules()
 
@@ -134,6 +138,18 @@ def lane_moves(t, y_ref, start_time: float, rest: float = 0.2, tol: float = 1e-6
     return [(float(t[a]), float(y[a]), float(y[b])) for a, b in zip(first, last)]
 
 
+def stance_force_errors(t, mode, force, u_cmd, start_time: float) -> np.ndarray:
+    """|measured − commanded| normal force (N) of the stance foot at every single-stance tick from
+    ``start_time`` s: ``mode`` (ticks,) +1 left, -1 right, 0 double; ``force`` (ticks, 2, 3) measured on the
+    left and right foot; ``u_cmd`` (ticks, 5) the MPC's input, its third entry the normal force."""
+    t, mode = np.asarray(t, float), np.asarray(mode, float)
+    force, u_cmd = np.asarray(force, float), np.asarray(u_cmd, float)
+    sel = (mode != 0) & (t >= start_time)
+    foot = np.where(mode > 0, 0, 1)
+    measured = force[np.arange(len(t)), foot, 2]
+    return np.abs(measured - u_cmd[:, 2])[sel]
+
+
 def _run_dirs(paths) -> list[Path]:
     """Run directories: each path with a ``walk.json``, or each sub-directory of a batch directory."""
     dirs = []
@@ -155,7 +171,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     if not dirs:
         raise FileNotFoundError(f"no walk.json under any of {list(map(str, paths))}")
     seeds, fell_seeds, step_all, step_walk, passages, lanes = [], [], Counter(), Counter(), Counter(), []
-    moves = Counter()
+    moves, unloaded, force_errors = Counter(), Counter(), []
     for d in dirs:
         record = json.loads((d / "walk.json").read_text())
         m, config = record["metrics"], record.get("config", {})
@@ -169,11 +185,19 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         if not fell:
             step_walk.update(on=sum(map(bool, known)), n=len(known))
         stack = m.get("stack_config", {})
+        start = stack.get("standing_time", 0.0) + stack.get("weight_shift_time", 0.0)
+        if (d / "log").is_dir():
+            flog = read_log(d / "log", ("t", "mode", "force", "u_cmd"))
+            if {"mode", "force", "u_cmd"} <= set(flog):
+                times = [s for s in unloaded_stance_times(flog["t"], flog["mode"], flog["force"][:, :, 2],
+                                                          events) if s >= start]
+                unloaded.update(runs=1, with_one=bool(times), stances=len(times))
+                force_errors.append(stance_force_errors(flog["t"], flog["mode"], flog["force"],
+                                                        flog["u_cmd"], start))
         log = None
         if (d / "log").is_dir() and stack.get("lane_offsets"):
             log = read_log(d / "log", ("t", "x", "xref"))
             if "xref" in log:
-                start = stack.get("standing_time", 0.0) + stack.get("weight_shift_time", 0.0)
                 lanes.append(lane_shares(log["t"], log["xref"][:, 1], start, stack["lane_offsets"]))
                 run_moves = lane_moves(log["t"], log["xref"][:, 1], start)
                 moves.update(n=len(run_moves), to_0=sum(abs(move[2]) <= 0.01 for move in run_moves))
@@ -204,6 +228,12 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         out["lane_shares_mean"] = {k: float(np.mean([s[k] for s in lanes])) for k in lanes[0]}
         out["lane_runs"] = len(lanes)
         out["lane_moves"], out["lane_moves_to_0"] = moves["n"], moves["to_0"]
+    if unloaded["runs"]:
+        errors = np.concatenate(force_errors)
+        out["unloaded"] = {"runs_logged": unloaded["runs"], "runs_with_one": unloaded["with_one"],
+                           "stances": unloaded["stances"]}
+        out["normal_force_error"] = {"median": float(np.median(errors)) if len(errors) else float("nan"),
+                                     "p90": float(np.percentile(errors, 90)) if len(errors) else float("nan")}
     return out
 
 
@@ -256,6 +286,11 @@ def _print(name: str, s: dict) -> None:
         print(f"  lane reference (mean over {s['lane_runs']} runs): {shares}")
         print(f"  lane moves {s['lane_moves']} ({s['lane_moves'] / s['lane_runs']:.1f} a run), "
               f"{s['lane_moves_to_0']} of them back to lane 0")
+    if "unloaded" in s:
+        u, e = s["unloaded"], s["normal_force_error"]
+        print(f"  unloaded stances: in {u['runs_with_one']} of {u['runs_logged']} logged runs, "
+              f"{u['stances']} in all; stance normal force minus the MPC's: median {e['median']:.1f} N, "
+              f"90th percentile {e['p90']:.1f} N")
 
 
 def main(argv=None) -> dict:

@@ -16,6 +16,7 @@ from srbd.batch_report import (
     lane_shares,
     main,
     paired,
+    stance_force_errors,
 )
 
 
@@ -185,3 +186,44 @@ def test_batch_summary_counts_the_hole_passages_with_a_lane_change_under_way(tmp
     main([str(tmp_path / "batch")])
     out = capsys.readouterr().out
     assert "a lane change under way" in out and "lane moves 1 (1.0 a run), 0 of them back to lane 0" in out
+
+
+def test_stance_force_errors_and_unloaded_stances_of_a_logged_batch(tmp_path, capsys):
+    """Hand-made logs: alternating 0.33 s stances from t = 0 (left first), the MPC asking 300 N and the
+    stance foot measured at 300 + e N; in one run the third stance's foot drops to 10 N for 0.1 s."""
+    from sim.logging import TickLogger
+
+    dt, period = 0.0005, 0.33
+    t = np.arange(0.0, 10 * period, dt)
+    k = (t / period).astype(int)
+    mode = np.where(k % 2 == 0, 1.0, -1.0)
+    mode[t < 0.5] = 0.0  # double support before the start: never counted
+    err = 20.0 * np.sin(40.0 * t)
+    for name, hop in (("s1", False), ("s2", True)):
+        force = np.zeros((len(t), 2, 3))
+        force[k % 2 == 0, 0, 2] = 300.0 + err[k % 2 == 0]
+        force[k % 2 == 1, 1, 2] = 300.0 + err[k % 2 == 1]
+        if hop:
+            force[(k == 2) & (t >= 2 * period + 0.1) & (t < 2 * period + 0.2), 0, 2] = 10.0
+        u = np.zeros((len(t), 5))
+        u[:, 2] = 300.0
+        d = tmp_path / "batch" / name
+        with TickLogger(d / "log") as log:
+            for i in range(len(t)):
+                log.record(t=t[i], mode=mode[i], force=force[i], u_cmd=u[i])
+        metrics = {"fell": False, "time_to_fall_s": None, "duration_s": float(t[-1]),
+                   "touchdown_log": _touchdowns(np.arange(0.0, 2.0, 0.25), np.zeros(8)),
+                   "stack_config": {"standing_time": 0.3, "weight_shift_time": 0.2}}
+        (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": int(name[1])},
+                                                 "metrics": metrics}))
+    errors = stance_force_errors(t, mode, force, u, 0.5)
+    sel = (mode != 0) & (t >= 0.5)
+    hop_ticks = (k == 2) & (t >= 2 * period + 0.1) & (t < 2 * period + 0.2)
+    np.testing.assert_allclose(errors, np.where(hop_ticks, 290.0, np.abs(err))[sel])
+    summary = batch_summary([tmp_path / "batch"])
+    assert summary["unloaded"] == {"runs_logged": 2, "runs_with_one": 1, "stances": 1}
+    both = np.concatenate([np.abs(err)[sel], np.where(hop_ticks, 290.0, np.abs(err))[sel]])
+    assert summary["normal_force_error"]["median"] == pytest.approx(np.median(both))
+    assert summary["normal_force_error"]["p90"] == pytest.approx(np.percentile(both, 90))
+    main([str(tmp_path / "batch")])
+    assert "unloaded stances: in 1 of 2 logged runs, 1 in all" in capsys.readouterr().out
