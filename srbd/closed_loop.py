@@ -84,7 +84,7 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch
 # beside the CoM round a hole the stance hip-roll motor saturates, and the OSC pushed up to twice the normal
 # force the MPC asked, so the robot hopped off its stance foot and lost lateral control (a stance foot below
 # 60 N for 40 ms came before 18 of 19 potholes falls); with it the normal force follows the plan's with a
-# 90th-percentile error of 46 N, not 76 N, half as many runs have such a stance, and 10 of 120 runs fall on
+# 90th-percentile error of 44 N, not 72 N, half as many runs have such a stance, and 10 of 120 runs fall on
 # seeds 160-279 against 15 (twenty-second session; fewer on each of the three sets, paired McNemar p = 0.40,
 # not established; add w_force=0.001 to reproduce the earlier defaults). Flat ground and pushes: no change.
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
