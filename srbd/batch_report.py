@@ -189,8 +189,8 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         if (d / "log").is_dir():
             flog = read_log(d / "log", ("t", "mode", "force", "u_cmd"))
             if {"mode", "force", "u_cmd"} <= set(flog):
-                times = [s for s in unloaded_stance_times(flog["t"], flog["mode"], flog["force"][:, :, 2],
-                                                          events) if s >= start]
+                times = [t0 for t0 in unloaded_stance_times(flog["t"], flog["mode"], flog["force"][:, :, 2],
+                                                            events) if t0 >= start]
                 unloaded.update(runs=1, with_one=bool(times), stances=len(times))
                 force_errors.append(stance_force_errors(flog["t"], flog["mode"], flog["force"],
                                                         flog["u_cmd"], start))
