@@ -186,17 +186,18 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
             step_walk.update(on=sum(map(bool, known)), n=len(known))
         stack = m.get("stack_config", {})
         start = stack.get("standing_time", 0.0) + stack.get("weight_shift_time", 0.0)
-        if (d / "log").is_dir():
-            flog = read_log(d / "log", ("t", "mode", "force", "u_cmd"))
-            if {"mode", "force", "u_cmd"} <= set(flog):
-                times = [t0 for t0 in unloaded_stance_times(flog["t"], flog["mode"], flog["force"][:, :, 2],
-                                                            events) if t0 >= start]
-                unloaded.update(runs=1, with_one=bool(times), stances=len(times))
-                force_errors.append(stance_force_errors(flog["t"], flog["mode"], flog["force"],
-                                                        flog["u_cmd"], start))
+        # one read of the log for the stance force and the lanes (a field the run did not log is absent)
+        fields = ("t", "x", "xref", "mode", "force", "u_cmd")
+        full = read_log(d / "log", fields) if (d / "log").is_dir() else {}
+        if {"mode", "force", "u_cmd"} <= set(full):
+            unloaded_times = unloaded_stance_times(full["t"], full["mode"], full["force"][:, :, 2], events)
+            times = [t0 for t0 in unloaded_times if t0 >= start]
+            unloaded.update(runs=1, with_one=bool(times), stances=len(times))
+            force_errors.append(stance_force_errors(full["t"], full["mode"], full["force"], full["u_cmd"],
+                                                    start))
         log = None
-        if (d / "log").is_dir() and stack.get("lane_offsets"):
-            log = read_log(d / "log", ("t", "x", "xref"))
+        if full and stack.get("lane_offsets"):
+            log = full
             if "xref" in log:
                 lanes.append(lane_shares(log["t"], log["xref"][:, 1], start, stack["lane_offsets"]))
                 run_moves = lane_moves(log["t"], log["xref"][:, 1], start)
