@@ -87,10 +87,18 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch
 # 90th-percentile error of 44 N, not 72 N, half as many runs have such a stance, and 10 of 120 runs fall on
 # seeds 160-279 against 15 (twenty-second session; fewer on each of the three sets, paired McNemar p = 0.40,
 # not established; add w_force=0.001 to reproduce the earlier defaults). Flat ground and pushes: no change.
+# The OSC's friction pyramid is wider (osc_friction 0.9, not 0.6: |f_x|, |f_y| <= 0.64 f_z per contact
+# point, still inside the simulated mu = 1). At 0.6 (0.42 f_z) it was tighter than the MPC's 0.7 cone: at a
+# wide step round a hole it was active with the hip-roll motor saturated, and the OSC could give the lateral
+# force asked only by pushing more normal force than planned. With 0.9, 4 of 120 fall on seeds 160-279
+# against 10 (twenty-third session; paired 3 against 9, McNemar p = 0.15, not established; add
+# osc_friction=0.6 to reproduce the earlier defaults). Steps, stairs, potholes seed 4: no fall, every
+# foothold steppable.
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
                 "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1,"
-                "perception_map_extent=2.4;2.0,perception_map_offset=0.4;0,lane_lookahead=1.5,w_force=0.01")
+                "perception_map_extent=2.4;2.0,perception_map_offset=0.4;0,lane_lookahead=1.5,w_force=0.01,"
+                "osc_friction=0.9")
 # Lanes judged on the terrain's hazard cells (not on ~steppable, whose eroded map edge made the outer lanes
 # look blocked), 12 cm clear (the old 6 cm plus the 6 cm foot disc ~steppable included), switching only for a
 # lane 0.2 m clearer (a step edge crosses every lane): the principled variant. Over potholes seeds 0-19 it
