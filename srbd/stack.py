@@ -94,9 +94,9 @@ class StackConfig:
     Low level: ``stance_force`` ("jacobian": the report's ``τ = −Jᵀf`` on the stance leg; "track": force
     objective in the OSC; "none"), ``w_force``, ``osc_friction`` (the OSC's friction coefficient: its
     inscribed pyramid bounds each contact point's |f_x|, |f_y| by ``osc_friction``/√2 · f_z; the default 0.6
-    against the MPC's cone of 0.7 and the simulated 1.0), ``com_tracking`` (the OSC also tracks the MPC's
-    planned CoM along the heading in single stance; off = the report: orientation, CoM height and swing
-    foot only),
+    against the MPC's cone of 0.7 and the simulated 1.0; ``WALK_TERRAIN`` sets 0.9), ``com_tracking`` (the
+    OSC also tracks the MPC's planned CoM along the heading in single stance; off = the report: orientation,
+    CoM height and swing foot only),
     ``height_from_plan`` (the OSC's CoM height target is the MPC plan's CoM height now instead of the stance
     foot height + the nominal height, which steps by the terrain step at a stance switch),
     ``swing_height`` (m), ``swing_apex_above_higher`` (the apex is ``swing_height`` above the higher of the
