@@ -195,15 +195,13 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
             unloaded.update(runs=1, with_one=bool(times), stances=len(times))
             force_errors.append(stance_force_errors(full["t"], full["mode"], full["force"], full["u_cmd"],
                                                     start))
-        log = None
-        if full and stack.get("lane_offsets"):
-            log = full
-            if "xref" in log:
-                lanes.append(lane_shares(log["t"], log["xref"][:, 1], start, stack["lane_offsets"]))
-                run_moves = lane_moves(log["t"], log["xref"][:, 1], start)
-                moves.update(n=len(run_moves), to_0=sum(abs(move[2]) <= 0.01 for move in run_moves))
-            if not ("xref" in log and "x" in log):
-                log = None  # no lane changes to count at the holes
+        lane_run = bool(full) and bool(stack.get("lane_offsets"))
+        if lane_run and "xref" in full:
+            lanes.append(lane_shares(full["t"], full["xref"][:, 1], start, stack["lane_offsets"]))
+            run_moves = lane_moves(full["t"], full["xref"][:, 1], start)
+            moves.update(n=len(run_moves), to_0=sum(abs(move[2]) <= 0.01 for move in run_moves))
+        # the lane changes at the holes need the CoM and the reference path
+        log = full if lane_run and {"x", "xref"} <= set(full) else None
         terrain = run_terrain(config)
         if terrain is not None and len(terrain.holes):
             for p in hole_passages(terrain, rows, m["time_to_fall_s"] if fell else None, rules, events):
