@@ -184,6 +184,23 @@ def test_reach_box_and_friction_cone_hold(model, params, cone):
         assert sol.footholds[i, 2] == pytest.approx(0.02 * sol.footholds[i, 0], abs=0.02)
 
 
+def test_fz_min_floors_the_planned_normal_force(model):
+    """A CoM rising at 0.6 m/s: the free plan unloads the stance foot below 100 N to stop it; with
+    ``fz_min=100`` every knot carries at least 100 N, the floor binds, and the plan still meets the
+    dynamics recomputed in numpy."""
+    x0, _, _ = model.nominal("left")
+    x0 = x0.copy()
+    x0[8] = 0.6
+    free = SrbdMpc(model, MpcConfig(n_modes=3)).solve(x0, phase=0.0, velocity=(0.5, 0.0))
+    config = MpcConfig(n_modes=3, fz_min=100.0)
+    floored = SrbdMpc(model, config).solve(x0, phase=0.0, velocity=(0.5, 0.0))
+    assert free.ok and floored.ok
+    assert free.u[:, 2].min() < 90.0  # not vacuous: without the floor the plan goes below it
+    assert floored.u[:, 2].min() > 100.0 - 1e-4
+    assert floored.u[:, 2].min() < 100.0 + 1e-2  # active
+    assert np.abs(physical_defects(model, config, floored)).max() < 1e-6
+
+
 def test_soc_never_worse_than_pyramid(model):
     rng = np.random.default_rng(2)
     soc = SrbdMpc(model, MpcConfig(mu=0.3))
