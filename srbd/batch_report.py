@@ -11,7 +11,10 @@ all of them. For the batch this gives
   ``--against`` (a second batch, the baseline), the baseline's and Fisher's exact test (two-sided) of the two,
   and on the seeds both ran, the seeds only one of them falls on and the exact McNemar test of those;
 - the footholds on steppable cells (``walk.json``'s ``touchdown_log``; those landed without a map do not
-  count): over every run and over the runs that walk;
+  count): over every run and over the runs that walk; and what the terrain (ground truth) has under each
+  foothold off them (``unsteppable_footholds``): the foot across a rim (not level under the foot), on a
+  hole's floor, off the walkway, or level on the top within the map's erosion margin of an edge; and how many
+  of them were aimed into a hole (their swing target inside one: a fallback foothold);
 - the hole passages: a hole is *passed* when at least one foothold lands within ``reach`` m (0.35) of its
   centre along x; the passage is *straddled* when two consecutive footholds, at least one of them in it,
   have that hole between them (``srbd.fall_events.straddles`` on a terrain with that hole alone), and is
@@ -84,6 +87,39 @@ def hole_passages(terrain, touchdowns, fall_time: float | None, rules: PassageRu
         follows = fall_time is not None and 0.0 <= fall_time - end <= rules.after
         out.append({"hole": k, "t": end, "straddled": bool(straddled), "fall_follows": bool(follows)})
     return out
+
+
+def unsteppable_footholds(terrain, touchdowns) -> list[dict]:
+    """One dict per foothold perception did not call steppable (``touchdown_log`` rows whose steppable flag
+    is False): ``t`` (s), ``kind`` by the ground truth under it (``"rim"``: not level under the foot,
+    ``walk.flat_under_foot``; ``"hole_floor"``: level, its centre in a hole; ``"off_walkway"``: level, its
+    centre below the top elsewhere; ``"margin"``: level on the top, so a cell the map's erosion of an edge
+    or a mapping error made not steppable) and ``target_in_hole`` (its swing target inside a hole of
+    ``terrain.holes``)."""
+    holes = np.asarray(terrain.holes, float).reshape(-1, 4)
+    depth = -float(terrain.plane_height)
+
+    def in_hole(x: float, y: float) -> bool:
+        return bool(np.any((holes[:, 0] <= x) & (x <= holes[:, 1]) & (holes[:, 2] <= y) & (y <= holes[:, 3])))
+
+    out = []
+    for r in touchdowns:
+        if r[8] is not False:  # steppable, or landed without a map
+            continue
+        x, y, tx, ty = float(r[2]), float(r[3]), float(r[5]), float(r[6])
+        if not r[9]:
+            kind = "rim"
+        elif in_hole(x, y):
+            kind = "hole_floor"
+        elif depth > 0 and terrain.height_at(x, y) < -0.5 * depth:
+            kind = "off_walkway"
+        else:
+            kind = "margin"
+        out.append({"t": float(r[0]), "kind": kind, "target_in_hole": in_hole(tx, ty)})
+    return out
+
+
+UNSTEPPABLE_KINDS = ("rim", "hole_floor", "off_walkway", "margin")
 
 
 def lane_change_at(t, com_x, y_ref, x_at: float, window: float = 0.5, tol: float = 0.01) -> bool | None:
@@ -171,7 +207,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     if not dirs:
         raise FileNotFoundError(f"no walk.json under any of {list(map(str, paths))}")
     seeds, fell_seeds, step_all, step_walk, passages, lanes = [], [], Counter(), Counter(), Counter(), []
-    moves, unloaded, force_errors = Counter(), Counter(), []
+    moves, unloaded, force_errors, off_cells = Counter(), Counter(), [], Counter()
     for d in dirs:
         record = json.loads((d / "walk.json").read_text())
         m, config = record["metrics"], record.get("config", {})
@@ -203,6 +239,10 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         # the lane changes at the holes need the CoM and the reference path
         log = full if lane_run and {"x", "xref"} <= set(full) else None
         terrain = run_terrain(config)
+        if terrain is not None:
+            for u in unsteppable_footholds(terrain, rows):
+                off_cells.update([u["kind"]])
+                off_cells[u["kind"] + "_aimed_in_hole"] += u["target_in_hole"]
         if terrain is not None and len(terrain.holes):
             for p in hole_passages(terrain, rows, m["time_to_fall_s"] if fell else None, rules, events):
                 kind = "straddled" if p["straddled"] else "other"
@@ -220,6 +260,9 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
            "seeds": sorted(s for s in seeds if s is not None),
            "steppable_fraction": step_all["on"] / step_all["n"] if step_all["n"] else float("nan"),
            "steppable_fraction_walking": step_walk["on"] / step_walk["n"] if step_walk["n"] else float("nan"),
+           "footholds": step_all["n"],
+           "unsteppable": {k: off_cells[k] for k in UNSTEPPABLE_KINDS}
+           | {k + "_aimed_in_hole": off_cells[k + "_aimed_in_hole"] for k in UNSTEPPABLE_KINDS},
            "passages": {k: passages[k] for k in ("straddled", "straddled_fall_follows", "other",
                                                  "other_fall_follows", "straddled_lane_change",
                                                  "straddled_logged", "other_lane_change", "other_logged")}}
@@ -269,6 +312,13 @@ def _print(name: str, s: dict) -> None:
           f"{100 * lo:.0f}-{100 * hi:.0f} %), seeds {s['fell_seeds']}")
     print(f"  footholds steppable {100 * s['steppable_fraction']:.1f} % "
           f"({100 * s['steppable_fraction_walking']:.1f} % on the walking runs)")
+    off = s["unsteppable"]
+    total_off = sum(off[k] for k in UNSTEPPABLE_KINDS)
+    if total_off:
+        kinds = ", ".join(f"{k.replace('_', ' ')} {off[k]} ({off[k + '_aimed_in_hole']} aimed into a hole)"
+                          for k in UNSTEPPABLE_KINDS if off[k])
+        print(f"  footholds off steppable cells {total_off} of {s['footholds']}, by the terrain under them: "
+              f"{kinds}")
     p = s["passages"]
     total = p["straddled"] + p["other"]
     if total:

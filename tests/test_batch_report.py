@@ -17,7 +17,9 @@ from srbd.batch_report import (
     main,
     paired,
     stance_force_errors,
+    unsteppable_footholds,
 )
+from srbd.experiments.walk import flat_under_foot
 
 
 def _touchdowns(xs, ys, t0=1.0, period=0.33):
@@ -108,6 +110,27 @@ def test_lane_moves_are_the_reference_path_between_rests():
         lane_moves(t, y, 13.0)
 
 
+def test_unsteppable_footholds_are_told_apart_by_the_ground_truth_under_the_foot():
+    terrain = Terrain.potholes(holes=[(2.0, 0.0, 0.25, 0.25)])  # x 1.875-2.125, walkway |y| < 1
+    cases = [((2.12, 0.0), (2.0, 0.0), "rim", True),  # heel on the hole's floor, toe on the top
+             ((2.0, 0.02), (2.0, 0.0), "hole_floor", True),  # the whole foot on the floor
+             ((5.0, 1.3), (5.0, 0.9), "off_walkway", False),
+             ((2.25, 0.0), (2.25, 0.0), "margin", False)]  # level on the top, 3.5 cm past the foot's reach
+    rows = []
+    for k, (landed, target, _, _) in enumerate(cases):
+        level = flat_under_foot(terrain, landed)
+        rows.append([1.0 + 0.3 * k, "left", *landed, terrain.height_at(*landed), *target, 0.0, False, level])
+    rows.append([3.0, "right", 2.0, 0.0, -0.05, 2.0, 0.0, -0.05, True, True])  # steppable: not listed
+    rows.append([3.3, "left", 2.0, 0.0, -0.05, 2.0, 0.0, -0.05, None, True])  # no map: not listed
+    got = unsteppable_footholds(terrain, rows)
+    assert [u["kind"] for u in got] == [c[2] for c in cases]
+    assert [u["target_in_hole"] for u in got] == [c[3] for c in cases]
+    assert [u["t"] for u in got] == pytest.approx([1.0, 1.3, 1.6, 1.9])
+    # on ground without holes a level foothold off the steppable cells is a margin one
+    flat = unsteppable_footholds(Terrain.flat(), [[1.0, "left", 0.5, 0.0, 0.0, 0.5, 0.0, 0.0, False, True]])
+    assert flat == [{"t": 1.0, "kind": "margin", "target_in_hole": False}]
+
+
 def _write_run(d, seed, fell, steppable):
     d.mkdir(parents=True)
     rows = _touchdowns(np.arange(0.0, 3.0, 0.25), np.zeros(12))
@@ -130,6 +153,8 @@ def test_batch_summary_counts_falls_and_footholds_and_compares_two_batches(tmp_p
     assert (s["runs"], s["falls"], s["fell_seeds"]) == (2, 0, [])
     assert s["steppable_fraction"] == pytest.approx(23 / 24)
     assert s["steppable_fraction_walking"] == pytest.approx(23 / 24)
+    assert s["footholds"] == 24 and s["unsteppable"]["margin"] == 1  # level flat ground under it
+    assert sum(s["unsteppable"].values()) == 1
     t = batch_summary([b / "s1", b / "s2"])
     assert (t["falls"], t["fell_seeds"]) == (2, [1, 2]) and np.isnan(t["steppable_fraction_walking"])
     assert t["steppable_fraction"] == pytest.approx(12 / 18)
