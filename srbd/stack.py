@@ -112,7 +112,13 @@ class StackConfig:
     the centre's cell), ``foothold_search_radius`` (m: how far from the MPC's foothold that search
     looks before falling back to the nearest steppable centre cell, e.g. a pothole's floor too small for
     the foot), ``foothold_fallback_radius`` (m: > ``foothold_search_radius`` searches again this far for a
-    whole-foot foothold before that fallback; 0 = off), ``foothold_fallback`` (``"cell"``: that nearest
+    whole-foot foothold before that fallback; 0 = off), ``foothold_fallback_footprint`` (m: > 0, at most
+    ``foothold_footprint``: when no whole foot fits, searches the same radius again for the foot's centre
+    line alone, this half-length along the heading and nothing across (the map's steppable cells are already
+    eroded by the foot radius), e.g. the foot's own 0.09 m, before that fallback: between clustered holes
+    the nearest steppable centre cell is often a hole floor too short for the margined foot, where the real
+    foot lands across the rim, while a strip between the holes holds the foot; 0 = off),
+    ``foothold_fallback`` (``"cell"``: that nearest
     steppable centre cell; ``"support"``: the foothold within the search radius with the most of the foot on
     level steppable cells, ``PerceptionModule.footprint_best_support``; ``"stride"``: first a whole-foot
     foothold a longer or shorter step away, within ``foothold_stride_reach`` m along the heading and 4 cm
@@ -267,6 +273,7 @@ class StackConfig:
     foothold_footprint: float = 0.0
     foothold_search_radius: float = 0.2
     foothold_fallback_radius: float = 0.0
+    foothold_fallback_footprint: float = 0.0
     foothold_fallback: str = "cell"
     foothold_stride_reach: float = 0.35
     foothold_min_width: float = 0.0
@@ -374,6 +381,12 @@ class StackConfig:
             raise ValueError(f"foothold_search_radius must be > 0 m, got {self.foothold_search_radius}")
         if not (np.isfinite(self.foothold_fallback_radius) and self.foothold_fallback_radius >= 0):
             raise ValueError(f"foothold_fallback_radius must be >= 0 m, got {self.foothold_fallback_radius}")
+        if not (np.isfinite(self.foothold_fallback_footprint) and self.foothold_fallback_footprint >= 0):
+            raise ValueError("foothold_fallback_footprint must be >= 0 m, got "
+                             f"{self.foothold_fallback_footprint}")
+        if self.foothold_fallback_footprint > self.foothold_footprint:
+            raise ValueError("foothold_fallback_footprint must be at most foothold_footprint "
+                             f"({self.foothold_footprint} m), got {self.foothold_fallback_footprint}")
         if self.foothold_fallback not in ("cell", "support", "stride", "shorter"):
             raise ValueError("foothold_fallback must be 'cell', 'support', 'stride' or 'shorter', got "
                              f"{self.foothold_fallback!r}")
@@ -621,10 +634,10 @@ class PerceptionModule:
         return spheres
 
     def _foot_samples(self, xy, yaw: float, half_length: float, radius: float, spacing: float,
-                      across_limit: float | None = None):
+                      across_limit: float | None = None, half_width: float = FOOT_HALF_WIDTH):
         """Offsets (C, 2) within ``radius`` of ``xy`` (and within ``across_limit`` across the heading)
-        nearest first, and for each the foot's 21 sample points (7 along ±``half_length``, 3 across ±3 cm):
-        steppable (C, 21) and height (C, 21, NaN off the map)."""
+        nearest first, and for each the foot's 21 sample points (7 along ±``half_length``, 3 across
+        ±``half_width``, 3 cm): steppable (C, 21) and height (C, 21, NaN off the map)."""
         n = int(round(radius / spacing))
         g = np.arange(-n, n + 1) * spacing
         off = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
@@ -635,7 +648,7 @@ class PerceptionModule:
         if across_limit is not None:
             off = off[np.abs(off @ across) <= across_limit + 1e-9]
         ls = np.linspace(-half_length, half_length, 7)
-        ws = np.array([-FOOT_HALF_WIDTH, 0.0, FOOT_HALF_WIDTH])
+        ws = np.array([-half_width, 0.0, half_width])
         foot = (ls[:, None, None] * along + ws[None, :, None] * across).reshape(-1, 2)  # (21, 2)
         flat = (np.asarray(xy, float)[:2] + off[:, None, :] + foot[None, :, :]).reshape(-1, 2)
         ok = self.planner.is_steppable(flat).reshape(len(off), -1)
@@ -643,14 +656,15 @@ class PerceptionModule:
         return off, ok, h
 
     def footprint_candidates(self, xy, yaw: float, half_length: float, radius: float = 0.2,
-                             spacing: float = 0.02, across_limit: float | None = None) -> np.ndarray:
+                             spacing: float = 0.02, across_limit: float | None = None,
+                             half_width: float = FOOT_HALF_WIDTH) -> np.ndarray:
         """Footholds (C, 3), nearest to ``xy`` first (within ``radius`` m, on a ``spacing`` m grid, and
         within ``across_limit`` m across the heading), whose whole foot (``half_length`` m along the heading
-        ``yaw``, ±3 cm across) lies on steppable cells within 1 cm of one height; (0, 3) when there is none
-        (or no map)."""
+        ``yaw``, ±``half_width`` across, 3 cm) lies on steppable cells within 1 cm of one height; (0, 3) when
+        there is none (or no map)."""
         if self.planner is None:
             return np.zeros((0, 3))
-        off, ok, h = self._foot_samples(xy, yaw, half_length, radius, spacing, across_limit)
+        off, ok, h = self._foot_samples(xy, yaw, half_length, radius, spacing, across_limit, half_width)
         ok = ok.all(axis=1)
         with np.errstate(invalid="ignore"):
             ok &= np.isfinite(h).all(axis=1) & (np.ptp(h, axis=1) < 0.01)
@@ -1604,6 +1618,10 @@ class ControllerStack:
             if len(cands) == 0 and cfg.foothold_fallback_radius > cfg.foothold_search_radius:
                 cands = perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
                                                         radius=cfg.foothold_fallback_radius)
+            if len(cands) == 0 and cfg.foothold_fallback_footprint > 0:
+                cands = perception.footprint_candidates(
+                    target[:2], yaw, cfg.foothold_fallback_footprint,
+                    radius=max(cfg.foothold_search_radius, cfg.foothold_fallback_radius), half_width=0.0)
             # across the heading, towards the swing foot's side
             outward = np.array([-np.sin(yaw), np.cos(yaw)]) * (1.0 if mode == "right" else -1.0)
             if cfg.foothold_min_width > 0 and len(cands):

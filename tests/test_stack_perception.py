@@ -728,3 +728,49 @@ def test_foot_fit_keeps_the_cell_fallback_out_of_a_hole_too_small_for_the_foot()
     assert fh[2] == pytest.approx(0.0) and max(abs(fh[0] - 0.6), abs(fh[1])) > 0.125 + 0.06 - 1e-9
     with pytest.raises(ValueError, match="foothold_footprint"):
         StackConfig(perception=True, perception_foot_fit=True)
+
+
+def test_fallback_footprint_finds_the_strip_between_holes_where_the_cell_fallback_takes_a_hole_floor():
+    """``foothold_fallback_footprint``: two 5 cm deep holes 26 cm long side by side leave a 22 cm strip
+    between them, eroded (gradient stencil and foot disc) to a few centimetres of steppable cells. A foot
+    aimed into the right hole finds no margined whole foot (±12 cm along, ±3 cm across) within 0.2 m, so
+    the cell fallback pins the nearest steppable centre cell, on the hole's floor, too short once eroded
+    for the foot (which lands across the rim); the foot's centre line of ±9 cm fits in the strip and is
+    pinned there, on the top."""
+    from types import SimpleNamespace
+
+    from srbd.stack import ControllerStack
+
+    pinned = {}
+    for option in (0.0, 0.09):
+        stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
+                                            foothold_height_at_target=True,
+                                            foothold_fallback_footprint=option))
+        planner = stack.perception.planner
+        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+        hm = pmap.height_map
+        X, Y = hm.centers()
+        along = (X > 0.49) & (X < 0.75)
+        holes = along & (((Y > -0.30) & (Y < -0.01)) | ((Y > 0.21) & (Y < 0.50)))
+        pmap = planner._publish(np.where(holes, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+        strip = pmap.steppable & along & (Y > -0.01) & (Y < 0.21)
+        assert strip.any() and np.ptp(Y[strip]) < 0.06  # narrower than the margined foot's ±3 cm
+        target = np.array([0.62, -0.08, 0.0])
+        assert len(stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.2)) == 0
+
+        def replan(footholds=None, regions=None, option=option):
+            pinned[option] = np.array(footholds)[0]
+            return SimpleNamespace(ok=True)
+
+        stack._perceive_foothold(replan, "left", np.array([0.3, 0.2, 0.0]),
+                                 SimpleNamespace(swing_target=target, cost=1.0), 0.0)
+    cell, line = pinned[0.0], pinned[0.09]
+    assert cell[2] == pytest.approx(-0.05, abs=1e-3) and -0.30 < cell[1] < -0.01  # the right hole's floor
+    assert line[2] == pytest.approx(0.0, abs=1e-3) and -0.01 + 0.06 <= line[1] <= 0.21 - 0.06 + 1e-9
+    assert 0.49 < line[0] < 0.75 and np.hypot(*(line[:2] - target[:2])) <= 0.2 + 1e-9
+    feet = line[:2] + np.linspace(-0.09, 0.09, 7)[:, None] * np.array([1.0, 0.0])
+    assert stack.perception.planner.is_steppable(feet).all()  # the whole centre line on steppable cells
+    with pytest.raises(ValueError, match="foothold_fallback_footprint"):
+        StackConfig(foothold_footprint=0.12, foothold_fallback_footprint=0.15)
+    with pytest.raises(ValueError, match="foothold_fallback_footprint"):
+        StackConfig(foothold_fallback_footprint=-0.1)
