@@ -96,9 +96,9 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch
 # foothold steppable.
 # The MPC plans at least 100 N of stance force (mpc__fz_min, about a third of the weight; 0 before): at a
 # wide step it cut the plan's normal force (308 N falling to 80 N on seed 250), and a foot with little load
-# has little lateral force. 2 of 120 fall on seeds 200-279 and 300-339 against the defaults' 6 (twenty-fourth
-# session; paired 1 against 5, McNemar p = 0.22, not established; add mpc__fz_min=0 to reproduce the earlier
-# defaults). Steps, stairs, potholes seed 4: no fall, every foothold steppable.
+# has little lateral force. 3 of 160 fall on seeds 160-279 and 300-339 against the defaults' 6 (twenty-fourth
+# and twenty-fifth sessions; paired 2 against 5, McNemar p = 0.45, not established; add mpc__fz_min=0 to
+# reproduce the earlier defaults). Steps, stairs, potholes seed 4: no fall, every foothold steppable.
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
                 "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1,"
