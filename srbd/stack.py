@@ -124,7 +124,12 @@ class StackConfig:
     foothold a longer or shorter step away, within ``foothold_stride_reach`` m along the heading and 4 cm
     across, then the nearest cell; ``"shorter"``: as ``"stride"``, but only a shorter step, no farther along
     the heading from the stance foot than the MPC's: at a riser next to the stance foot, never across a
-    hole), ``foothold_min_width`` (m,
+    hole; ``"level"``: the nearest point within the search radius whose centre cell is steppable and
+    whose foot line, ``foothold_level_footprint`` m either way along the heading, lies on mapped ground level
+    (1 cm) with it, steppable or not: toe and heel rest at the centre's height, and no higher ground, a hole's
+    rim, stops the foot short of it, as it does a foot aimed at a hole's floor; then the nearest cell),
+    ``foothold_level_footprint`` (m, > 0: that half-length, the foot's toe-heel half-length 0.09 m and 2 cm
+    for the map's edge error), ``foothold_min_width`` (m,
     perception: a moved foothold keeps at least this lateral distance, across the heading, on its own side
     of the stance foot; 0 = any side: the nearest safe cell
     next to a hole was often beside or across the stance foot, where the pinned re-plan is infeasible),
@@ -276,6 +281,7 @@ class StackConfig:
     foothold_fallback_footprint: float = 0.0
     foothold_fallback: str = "cell"
     foothold_stride_reach: float = 0.35
+    foothold_level_footprint: float = 0.11
     foothold_min_width: float = 0.0
     foothold_inward_weight: float = 1.0
     foothold_retries: int = 0
@@ -387,9 +393,11 @@ class StackConfig:
         if self.foothold_fallback_footprint > self.foothold_footprint:
             raise ValueError("foothold_fallback_footprint must be at most foothold_footprint "
                              f"({self.foothold_footprint} m), got {self.foothold_fallback_footprint}")
-        if self.foothold_fallback not in ("cell", "support", "stride", "shorter"):
-            raise ValueError("foothold_fallback must be 'cell', 'support', 'stride' or 'shorter', got "
-                             f"{self.foothold_fallback!r}")
+        if self.foothold_fallback not in ("cell", "support", "stride", "shorter", "level"):
+            raise ValueError("foothold_fallback must be 'cell', 'support', 'stride', 'shorter' or 'level', "
+                             f"got {self.foothold_fallback!r}")
+        if not (np.isfinite(self.foothold_level_footprint) and self.foothold_level_footprint > 0):
+            raise ValueError(f"foothold_level_footprint must be > 0 m, got {self.foothold_level_footprint}")
         if not (np.isfinite(self.foothold_stride_reach) and self.foothold_stride_reach > 0):
             raise ValueError(f"foothold_stride_reach must be > 0 m, got {self.foothold_stride_reach}")
         if not (np.isfinite(self.foothold_min_width) and self.foothold_min_width >= 0):
@@ -689,15 +697,33 @@ class PerceptionModule:
             return None
         return np.array([*(np.asarray(xy, float)[:2] + off[best]), level[best]])
 
+    def level_candidates(self, xy, yaw: float, half_length: float, radius: float = 0.2,
+                         spacing: float = 0.02) -> np.ndarray:
+        """Footholds (C, 3), nearest to ``xy`` first (within ``radius`` m, on a ``spacing`` m grid), whose
+        centre cell is steppable and whose foot line (``half_length`` m either way along the heading ``yaw``,
+        7 points) lies on mapped cells within 1 cm of the centre's height, steppable or not; the height is the
+        centre's. (0, 3) when there is none (or no map)."""
+        if self.planner is None:
+            return np.zeros((0, 3))
+        off, ok, h = self._foot_samples(xy, yaw, half_length, radius, spacing, half_width=0.0)
+        centre = h.shape[1] // 2  # the middle of 7 along by 3 across (row-major): the centre
+        with np.errstate(invalid="ignore"):
+            level = np.isfinite(h).all(axis=1) & (np.abs(h - h[:, centre:centre + 1]).max(axis=1) < 0.01)
+        keep = ok[:, centre] & level
+        if not keep.any():
+            return np.zeros((0, 3))
+        return np.column_stack([np.asarray(xy, float)[:2] + off[keep], h[keep, centre]])
+
     def fallback_foothold(self, xy, yaw: float, half_length: float, kind: str = "cell",
                           radius: float = 0.2, stride_reach: float = 0.35,
-                          stance_foot=None) -> np.ndarray | None:
+                          stance_foot=None, level_half_length: float = 0.11) -> np.ndarray | None:
         """A foothold (3,) for ``xy`` when no whole foot fits nearby (``StackConfig.foothold_fallback``):
         ``"cell"`` the nearest steppable centre cell (:meth:`query`); ``"stride"`` first a whole-foot one on
         the heading line within ``stride_reach`` m (4 cm across), then the cell; ``"shorter"`` the same, but
         only a spot between ``stance_foot`` (3,) and ``xy`` along the heading (up to 5 cm past the stance
         foot): a shorter step, never a longer one across what blocks ``xy``; ``"support"``
-        :meth:`footprint_best_support` within ``radius``. None without one; counts a move."""
+        :meth:`footprint_best_support` within ``radius``; ``"level"`` the first of :meth:`level_candidates`
+        within ``radius`` (``level_half_length`` m), then the cell. None without one; counts a move."""
         if kind == "shorter" and stance_foot is None:
             raise ValueError("the 'shorter' fallback needs the stance foot")
         if kind in ("stride", "shorter"):
@@ -713,6 +739,11 @@ class PerceptionModule:
             fh = line[0]
         elif kind == "support":
             fh = self.footprint_best_support(xy, yaw, half_length, radius=radius)
+        elif kind == "level":
+            level = self.level_candidates(xy, yaw, level_half_length, radius=radius)
+            if not len(level):
+                return self.query(xy)
+            fh = level[0]
         else:
             return self.query(xy)  # (counts its own move)
         self.moved += int(fh is not None and np.linalg.norm(fh[:2] - np.asarray(xy, float)[:2]) > 1e-9)
@@ -1635,7 +1666,8 @@ class ControllerStack:
                 fh = perception.fallback_foothold(
                     target[:2], yaw, cfg.foothold_footprint, cfg.foothold_fallback,
                     radius=max(cfg.foothold_search_radius, cfg.foothold_fallback_radius),
-                    stride_reach=cfg.foothold_stride_reach, stance_foot=stance_foot)
+                    stride_reach=cfg.foothold_stride_reach, stance_foot=stance_foot,
+                    level_half_length=cfg.foothold_level_footprint)
                 cands = np.zeros((0, 3)) if fh is None else fh[None, :]
         else:
             fh = perception.query(target[:2])
