@@ -128,8 +128,9 @@ class StackConfig:
     whose foot line, ``foothold_level_footprint`` m either way along the heading, lies on mapped ground level
     (1 cm) with it, steppable or not: toe and heel rest at the centre's height, and no higher ground, a hole's
     rim, stops the foot short of it, as it does a foot aimed at a hole's floor; then the nearest cell),
-    ``foothold_level_footprint`` (m, > 0: that half-length, the foot's toe-heel half-length 0.09 m and 2 cm
-    for the map's edge error), ``foothold_min_width`` (m,
+    ``foothold_level_footprint`` (m, > 0: that half-length; 0.14 = the foot's toe-heel half-length 0.09 m
+    and 5 cm for the swing's descent: a 25 cm hole's floor holds a line of ±11 cm, but a foot coming down
+    into it meets the rim), ``foothold_min_width`` (m,
     perception: a moved foothold keeps at least this lateral distance, across the heading, on its own side
     of the stance foot; 0 = any side: the nearest safe cell
     next to a hole was often beside or across the stance foot, where the pinned re-plan is infeasible),
@@ -281,7 +282,7 @@ class StackConfig:
     foothold_fallback_footprint: float = 0.0
     foothold_fallback: str = "cell"
     foothold_stride_reach: float = 0.35
-    foothold_level_footprint: float = 0.11
+    foothold_level_footprint: float = 0.14
     foothold_min_width: float = 0.0
     foothold_inward_weight: float = 1.0
     foothold_retries: int = 0
@@ -716,7 +717,7 @@ class PerceptionModule:
 
     def fallback_foothold(self, xy, yaw: float, half_length: float, kind: str = "cell",
                           radius: float = 0.2, stride_reach: float = 0.35,
-                          stance_foot=None, level_half_length: float = 0.11) -> np.ndarray | None:
+                          stance_foot=None, level_half_length: float = 0.14) -> np.ndarray | None:
         """A foothold (3,) for ``xy`` when no whole foot fits nearby (``StackConfig.foothold_fallback``):
         ``"cell"`` the nearest steppable centre cell (:meth:`query`); ``"stride"`` first a whole-foot one on
         the heading line within ``stride_reach`` m (4 cm across), then the cell; ``"shorter"`` the same, but

@@ -777,47 +777,51 @@ def test_fallback_footprint_finds_the_strip_between_holes_where_the_cell_fallbac
 
 
 def test_level_fallback_pins_the_top_between_holes_where_the_foot_rests_on_toe_and_heel():
-    """``foothold_fallback="level"``: two 5 cm deep holes 20 cm long, one behind the other with a 24 cm gap,
+    """``foothold_fallback="level"``: two 5 cm deep holes 24 cm long, one behind the other with a 30 cm gap,
     wide across. A foot aimed into the first finds no margined whole foot within 0.2 m and no steppable
-    centre line of ±9 cm (the gap, eroded by the foot disc, is 8 cm of steppable cells), so the cell
-    fallback, alone or after the centre-line search, pins the hole's floor, 20 cm long, where the 18 cm foot
-    (toe to heel) lands across the rim; ``"support"`` takes the top next to the rim, with the heel over the
-    hole. The level fallback pins the gap, where the ground truth under toe and heel is the top."""
+    centre line of ±9 cm (the gap, eroded by the foot disc, is 14 cm of steppable cells), so the cell
+    fallback, alone or after the centre-line search, pins the hole's floor, where the 18 cm foot (toe to
+    heel) coming down meets the rim; ``"support"`` takes the top next to the rim, with the heel over the
+    hole. The level fallback pins the gap, where the ground truth under toe and heel is the top; with a
+    line of ±11 cm, which the 24 cm floor holds, it pins the floor."""
     from types import SimpleNamespace
 
     from srbd.stack import ControllerStack
 
     pinned, truth = {}, {}
-    for kind, line in (("cell", 0.0), ("cell", 0.09), ("support", 0.0), ("level", 0.0)):
+    cases = (("cell", 0.0, 0.14), ("cell", 0.09, 0.14), ("support", 0.0, 0.14), ("level", 0.0, 0.14),
+             ("level", 0.0, 0.11))
+    for kind, line, level_line in cases:
         stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
                                             foothold_height_at_target=True, foothold_fallback=kind,
-                                            foothold_fallback_footprint=line))
+                                            foothold_fallback_footprint=line,
+                                            foothold_level_footprint=level_line))
         planner = stack.perception.planner
         pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
         hm = pmap.height_map
         X, Y = hm.centers()
-        holes = (((X > 0.28) & (X < 0.48)) | ((X > 0.72) & (X < 0.92))) & (np.abs(Y) < 0.25)
+        holes = (((X > 0.20) & (X < 0.44)) | ((X > 0.74) & (X < 0.98))) & (np.abs(Y) < 0.25)
         planner._publish(np.where(holes, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
-        target = np.array([0.44, 0.0, 0.0])
+        target = np.array([0.40, 0.0, 0.0])
         assert len(stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.2)) == 0
+        key = (kind, line, level_line)
 
-        def replan(footholds=None, regions=None, key=(kind, line)):
+        def replan(footholds=None, regions=None, key=key):
             pinned[key] = np.array(footholds)[0]
             return SimpleNamespace(ok=True)
 
         stack._perceive_foothold(replan, "left", np.array([0.3, 0.2, 0.0]),
                                  SimpleNamespace(swing_target=target, cost=1.0), 0.0)
-        fh = pinned[(kind, line)]
-        toe_heel = fh[0] + np.array([-0.09, 0.09])
-        in_hole = ((toe_heel > 0.28) & (toe_heel < 0.48)) | ((toe_heel > 0.72) & (toe_heel < 0.92))
-        truth[(kind, line)] = np.where(in_hole, -0.05, 0.0)  # the ground under toe and heel
-    for key in (("cell", 0.0), ("cell", 0.09)):
-        assert pinned[key][2] == pytest.approx(-0.05, abs=1e-3) and 0.28 < pinned[key][0] < 0.48
-        assert truth[key].max() == 0.0  # the top under toe or heel: the foot is stopped on the rim
-    assert pinned[("support", 0.0)][2] == pytest.approx(0.0, abs=1e-3) and truth[("support", 0.0)].min() < 0
-    level = pinned[("level", 0.0)]
-    assert level[2] == pytest.approx(0.0, abs=1e-3) and np.all(truth[("level", 0.0)] == 0.0)
-    assert 0.48 < level[0] < 0.72 and np.hypot(*(level[:2] - target[:2])) <= 0.2 + 1e-9
+        toe_heel = pinned[key][0] + np.array([-0.09, 0.09])
+        in_hole = ((toe_heel > 0.20) & (toe_heel < 0.44)) | ((toe_heel > 0.74) & (toe_heel < 0.98))
+        truth[key] = np.where(in_hole, -0.05, 0.0)  # the ground under toe and heel
+    for key in (("cell", 0.0, 0.14), ("cell", 0.09, 0.14), ("level", 0.0, 0.11)):
+        assert pinned[key][2] == pytest.approx(-0.05, abs=1e-3) and 0.20 < pinned[key][0] < 0.44
+    assert pinned[("support", 0.0, 0.14)][2] == pytest.approx(0.0, abs=1e-3)
+    assert truth[("support", 0.0, 0.14)].min() < 0
+    level = pinned[("level", 0.0, 0.14)]
+    assert level[2] == pytest.approx(0.0, abs=1e-3) and np.all(truth[("level", 0.0, 0.14)] == 0.0)
+    assert 0.44 < level[0] < 0.74 and np.hypot(*(level[:2] - target[:2])) <= 0.2 + 1e-9
     with pytest.raises(ValueError, match="foothold_level_footprint"):
         StackConfig(foothold_level_footprint=0.0)
     with pytest.raises(ValueError, match="'level'"):
