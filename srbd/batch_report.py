@@ -14,7 +14,10 @@ all of them. For the batch this gives
   count): over every run and over the runs that walk; and what the terrain (ground truth) has under each
   foothold off them (``unsteppable_footholds``): the foot across a rim (not level under the foot), on a
   hole's floor, off the walkway, or level on the top within the map's erosion margin of an edge; and how many
-  of them were aimed into a hole (their swing target inside one: a fallback foothold);
+  of them were aimed into a hole (their swing target inside one: a fallback foothold); and the landing miss,
+  the horizontal distance from each foothold to its swing target after the stack's start, over every foothold
+  and over those off steppable cells (a foot the rim stops or deflects lands centimetres off; one on open
+  ground, a millimetre);
 - the hole passages: a hole is *passed* when at least one foothold lands within ``reach`` m (0.35) of its
   centre along x; the passage is *straddled* when two consecutive footholds, at least one of them in it,
   have that hole between them (``srbd.fall_events.straddles`` on a terrain with that hole alone), and is
@@ -208,6 +211,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         raise FileNotFoundError(f"no walk.json under any of {list(map(str, paths))}")
     seeds, fell_seeds, step_all, step_walk, passages, lanes = [], [], Counter(), Counter(), Counter(), []
     moves, unloaded, force_errors, off_cells = Counter(), Counter(), [], Counter()
+    miss, miss_off = [], []  # m: landed minus swing target, horizontal
     for d in dirs:
         record = json.loads((d / "walk.json").read_text())
         m, config = record["metrics"], record.get("config", {})
@@ -222,6 +226,9 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
             step_walk.update(on=sum(map(bool, known)), n=len(known))
         stack = m.get("stack_config", {})
         start = stack.get("standing_time", 0.0) + stack.get("weight_shift_time", 0.0)
+        for r in rows:
+            if r[8] is not None and r[0] >= start:
+                (miss_off if r[8] is False else miss).append(float(np.hypot(r[2] - r[5], r[3] - r[6])))
         # one read of the log for the stance force and the lanes (a field the run did not log is absent)
         fields = ("t", "x", "xref", "mode", "force", "u_cmd")
         full = read_log(d / "log", fields) if (d / "log").is_dir() else {}
@@ -266,6 +273,11 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
            "passages": {k: passages[k] for k in ("straddled", "straddled_fall_follows", "other",
                                                  "other_fall_follows", "straddled_lane_change",
                                                  "straddled_logged", "other_lane_change", "other_logged")}}
+    every = np.asarray(miss + miss_off)
+    if len(every):
+        off_median = float(np.median(miss_off)) if miss_off else float("nan")
+        out["landing_miss"] = {"median": float(np.median(every)), "p90": float(np.percentile(every, 90)),
+                               "p99": float(np.percentile(every, 99)), "median_off_steppable": off_median}
     if lanes:
         out["lane_shares_mean"] = {k: float(np.mean([s[k] for s in lanes])) for k in lanes[0]}
         out["lane_runs"] = len(lanes)
@@ -319,6 +331,11 @@ def _print(name: str, s: dict) -> None:
                           for k in UNSTEPPABLE_KINDS if off[k])
         print(f"  footholds off steppable cells {total_off} of {s['footholds']}, by the terrain under them: "
               f"{kinds}")
+    if "landing_miss" in s:
+        lm = s["landing_miss"]
+        print(f"  landing miss (foothold to swing target): median {100 * lm['median']:.1f} cm, "
+              f"90th percentile {100 * lm['p90']:.1f} cm, 99th {100 * lm['p99']:.1f} cm; "
+              f"off steppable cells median {100 * lm['median_off_steppable']:.1f} cm")
     p = s["passages"]
     total = p["straddled"] + p["other"]
     if total:

@@ -252,3 +252,28 @@ def test_stance_force_errors_and_unloaded_stances_of_a_logged_batch(tmp_path, ca
     assert summary["normal_force_error"]["p90"] == pytest.approx(np.percentile(both, 90))
     main([str(tmp_path / "batch")])
     assert "unloaded stances: in 1 of 2 logged runs, 1 in all" in capsys.readouterr().out
+
+
+def test_landing_miss_is_the_distance_from_each_foothold_to_its_target_after_the_start(tmp_path, capsys):
+    misses = np.array([0.001, 0.002, 0.003, 0.004, 0.030, 0.050])  # m; the last two off steppable cells
+    rows = []
+    for k, d in enumerate(misses):
+        target = np.array([0.3 * k, 0.1])
+        landed = target + d * np.array([0.6, -0.8])  # a 3-4-5 triangle: the distance is d
+        rows.append([1.2 + 0.3 * k, "left", *landed, 0.0, *target, 0.0, bool(k < 4), True])
+    rows.append([0.5, "left", 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, True])  # before the start: left out
+    rows.append([3.5, "left", 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, None, True])  # no map: left out
+    d = tmp_path / "s1"
+    d.mkdir()
+    metrics = {"fell": False, "time_to_fall_s": None, "duration_s": 20.0, "touchdown_log": rows,
+               "stack_config": {"standing_time": 0.6, "weight_shift_time": 0.4}}
+    (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": 1},
+                                             "metrics": metrics}))
+    s = batch_summary([d])
+    assert s["landing_miss"]["median"] == pytest.approx(0.0035)
+    assert s["landing_miss"]["p90"] == pytest.approx(np.percentile(misses, 90))
+    assert s["landing_miss"]["p99"] == pytest.approx(np.percentile(misses, 99))
+    assert s["landing_miss"]["median_off_steppable"] == pytest.approx(0.040)
+    main([str(d)])
+    out = capsys.readouterr().out
+    assert "landing miss (foothold to swing target): median" in out and "cells median 4.0 cm" in out
