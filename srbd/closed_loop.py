@@ -96,8 +96,8 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch
 # foothold steppable.
 # The MPC plans at least 100 N of stance force (mpc__fz_min, about a third of the weight; 0 before): at a
 # wide step it cut the plan's normal force (308 N falling to 80 N on seed 250), and a foot with little load
-# has little lateral force. 3 of 160 fall on seeds 160-279 and 300-339 against the defaults' 6 (twenty-fourth
-# and twenty-fifth sessions; paired 2 against 5, McNemar p = 0.45, not established; add mpc__fz_min=0 to
+# has little lateral force. 4 of 180 fall on seeds 160-339 against the defaults' 7 (twenty-fourth to
+# twenty-sixth sessions; paired 3 against 5, McNemar p = 0.73, not established; add mpc__fz_min=0 to
 # reproduce the earlier defaults). Steps, stairs, potholes seed 4: no fall, every foothold steppable.
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
