@@ -10,6 +10,11 @@ all of them. For the batch this gives
 - the falls: how many, the 95 % Wilson interval of the rate and the terrain seeds that fell; with
   ``--against`` (a second batch, the baseline), the baseline's and Fisher's exact test (two-sided) of the two,
   and on the seeds both ran, the seeds only one of them falls on and the exact McNemar test of those;
+- the runs that left the walkway (``left_walkway``: a foothold beside it, by the ground truth; the ground
+  there is only the holes' depth lower, so the fall detector does not call it a fall) and the runs that fell
+  or left it, with their Wilson interval and, against a baseline, their paired test;
+- every foothold by the ground truth under it against the map's call (``ground_truth_footholds``): level
+  on the top, across a rim, on a hole's floor, beside the walkway, each called steppable or not;
 - the footholds on steppable cells (``walk.json``'s ``touchdown_log``; those landed without a map do not
   count): over every run and over the runs that walk; and what the terrain (ground truth) has under each
   foothold off them (``unsteppable_footholds``): the foot across a rim (not level under the foot), on a
@@ -97,10 +102,11 @@ def unsteppable_footholds(terrain, touchdowns) -> list[dict]:
     is False): ``t`` (s), ``kind`` by the ground truth under it (``"rim"``: not level under the foot,
     ``walk.flat_under_foot``; ``"hole_floor"``: level, its centre in a hole; ``"off_walkway"``: level, its
     centre below the top elsewhere; ``"margin"``: level on the top, so a cell the map's erosion of an edge
-    or a mapping error made not steppable) and ``target_in_hole`` (its swing target inside a hole of
-    ``terrain.holes``)."""
+    or a mapping error made not steppable; ``walk.ground_under_foot``) and ``target_in_hole`` (its swing
+    target inside a hole of ``terrain.holes``)."""
+    from srbd.experiments.walk import ground_under_foot
+
     holes = np.asarray(terrain.holes, float).reshape(-1, 4)
-    depth = -float(terrain.plane_height)
 
     def in_hole(x: float, y: float) -> bool:
         return bool(np.any((holes[:, 0] <= x) & (x <= holes[:, 1]) & (holes[:, 2] <= y) & (y <= holes[:, 3])))
@@ -109,20 +115,35 @@ def unsteppable_footholds(terrain, touchdowns) -> list[dict]:
     for r in touchdowns:
         if r[8] is not False:  # steppable, or landed without a map
             continue
-        x, y, tx, ty = float(r[2]), float(r[3]), float(r[5]), float(r[6])
-        if not r[9]:
-            kind = "rim"
-        elif in_hole(x, y):
-            kind = "hole_floor"
-        elif depth > 0 and terrain.height_at(x, y) < -0.5 * depth:
-            kind = "off_walkway"
-        else:
-            kind = "margin"
-        out.append({"t": float(r[0]), "kind": kind, "target_in_hole": in_hole(tx, ty)})
+        kind = ground_under_foot(terrain, (r[2], r[3]), bool(r[9]))
+        out.append({"t": float(r[0]), "kind": "margin" if kind == "level" else kind,
+                    "target_in_hole": in_hole(float(r[5]), float(r[6]))})
     return out
 
 
+def ground_truth_footholds(terrain, touchdowns) -> Counter:
+    """Every foothold with a map (``touchdown_log`` rows whose steppable flag is not None) counted by the
+    ground truth under it (``walk.ground_under_foot``: ``level``, ``rim``, ``hole_floor``, ``off_walkway``)
+    and the map's call: keys ``(kind, steppable)``. The map's call is what the issue's criterion counts; the
+    ground truth shows what it missed (a hole floor or the ground beside the walkway the map calls
+    steppable)."""
+    from srbd.experiments.walk import ground_under_foot
+
+    return Counter((ground_under_foot(terrain, (r[2], r[3]), bool(r[9])), bool(r[8]))
+                   for r in touchdowns if r[8] is not None)
+
+
+def left_walkway(terrain, touchdowns) -> bool:
+    """Whether any foothold (``touchdown_log`` rows) landed beside the walkway (ground truth): the run left
+    the course, which the fall detector does not see (the ground beside a potholes walkway is only the
+    holes' depth lower)."""
+    from srbd.experiments.walk import ground_under_foot
+
+    return any(ground_under_foot(terrain, (r[2], r[3]), bool(r[9])) == "off_walkway" for r in touchdowns)
+
+
 UNSTEPPABLE_KINDS = ("rim", "hole_floor", "off_walkway", "margin")
+GROUND_KINDS = ("level", "rim", "hole_floor", "off_walkway")  # walk.GROUND_KINDS
 
 
 def lane_change_at(t, com_x, y_ref, x_at: float, window: float = 0.5, tol: float = 0.01) -> bool | None:
@@ -211,6 +232,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         raise FileNotFoundError(f"no walk.json under any of {list(map(str, paths))}")
     seeds, fell_seeds, step_all, step_walk, passages, lanes = [], [], Counter(), Counter(), Counter(), []
     moves, unloaded, force_errors, off_cells = Counter(), Counter(), [], Counter()
+    ground, left_seeds, failed_seeds = Counter(), [], []
     miss, miss_off = [], []  # m: landed minus swing target, horizontal
     for d in dirs:
         record = json.loads((d / "walk.json").read_text())
@@ -247,6 +269,12 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         log = full if lane_run and {"x", "xref"} <= set(full) else None
         terrain = run_terrain(config)
         if terrain is not None:
+            ground.update(ground_truth_footholds(terrain, rows))
+            left = left_walkway(terrain, rows)
+            if left:
+                left_seeds.append(config.get("terrain_seed"))
+            if left or fell:
+                failed_seeds.append(config.get("terrain_seed"))
             for u in unsteppable_footholds(terrain, rows):
                 off_cells.update([u["kind"]])
                 off_cells[u["kind"] + "_aimed_in_hole"] += u["target_in_hole"]
@@ -262,8 +290,16 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
                     passages[kind + "_logged"] += late is not None
     n, falls = len(dirs), len(fell_seeds)
     rate, lo, hi = wilson_ci(falls, n)
+    failed = len(failed_seeds)
+    failed_rate, failed_lo, failed_hi = wilson_ci(failed, n)
     out = {"runs": n, "falls": falls, "fall_rate": rate, "fall_rate_ci95": [lo, hi],
            "fell_seeds": sorted(s for s in fell_seeds if s is not None),
+           "left_walkway_seeds": sorted(s for s in left_seeds if s is not None),
+           "fell_or_left": failed, "fell_or_left_rate": failed_rate,
+           "fell_or_left_ci95": [failed_lo, failed_hi],
+           "fell_or_left_seeds": sorted(s for s in failed_seeds if s is not None),
+           "ground_truth": {f"{k}_{'steppable' if ok else 'not_steppable'}": ground[(k, ok)]
+                            for k in GROUND_KINDS for ok in (True, False)},
            "seeds": sorted(s for s in seeds if s is not None),
            "steppable_fraction": step_all["on"] / step_all["n"] if step_all["n"] else float("nan"),
            "steppable_fraction_walking": step_walk["on"] / step_walk["n"] if step_walk["n"] else float("nan"),
@@ -300,17 +336,18 @@ def compare(batch: dict, baseline: dict) -> float:
     return float(fisher_exact(table).pvalue)
 
 
-def paired(batch: dict, baseline: dict) -> dict | None:
+def paired(batch: dict, baseline: dict, outcome: str = "fell_seeds") -> dict | None:
     """The two summaries paired by terrain seed (None when they share none): ``common`` seeds, the seeds
-    that fall ``only_batch`` and ``only_baseline``, and the exact McNemar test (two-sided binomial test of
-    the discordant seeds, p = 1 when there are none). Pairing removes the seeds' own difficulty, which
-    varies far more than the variants do."""
+    with the ``outcome`` (``"fell_seeds"``, or ``"fell_or_left_seeds"``) ``only_batch`` and
+    ``only_baseline``, and the exact McNemar test (two-sided binomial test of the discordant seeds, p = 1
+    when there are none). Pairing removes the seeds' own difficulty, which varies far more than the variants
+    do."""
     from scipy.stats import binomtest
 
     common = sorted(set(batch["seeds"]) & set(baseline["seeds"]))
     if not common:
         return None
-    fa, fb = set(batch["fell_seeds"]), set(baseline["fell_seeds"])
+    fa, fb = set(batch.get(outcome, [])), set(baseline.get(outcome, []))
     only_a = [s for s in common if s in fa and s not in fb]
     only_b = [s for s in common if s in fb and s not in fa]
     k, n = len(only_a), len(only_a) + len(only_b)
@@ -322,6 +359,12 @@ def _print(name: str, s: dict) -> None:
     lo, hi = s["fall_rate_ci95"]
     print(f"{name}: {s['falls']} of {s['runs']} fell ({100 * s['fall_rate']:.0f} %, 95 % Wilson "
           f"{100 * lo:.0f}-{100 * hi:.0f} %), seeds {s['fell_seeds']}")
+    if s["left_walkway_seeds"]:
+        lo, hi = s["fell_or_left_ci95"]
+        print(f"  left the walkway (a foothold beside it; the fall detector does not see it): seeds "
+              f"{s['left_walkway_seeds']}; fell or left: {s['fell_or_left']} of {s['runs']} "
+              f"({100 * s['fell_or_left_rate']:.0f} %, 95 % Wilson {100 * lo:.0f}-{100 * hi:.0f} %), seeds "
+              f"{s['fell_or_left_seeds']}")
     print(f"  footholds steppable {100 * s['steppable_fraction']:.1f} % "
           f"({100 * s['steppable_fraction_walking']:.1f} % on the walking runs)")
     off = s["unsteppable"]
@@ -331,6 +374,11 @@ def _print(name: str, s: dict) -> None:
                           for k in UNSTEPPABLE_KINDS if off[k])
         print(f"  footholds off steppable cells {total_off} of {s['footholds']}, by the terrain under them: "
               f"{kinds}")
+    g = s["ground_truth"]
+    if any(g.values()):
+        kinds = ", ".join(f"{k.replace('_', ' ')} {g[k + '_steppable']} + {g[k + '_not_steppable']}"
+                          for k in GROUND_KINDS)
+        print(f"  footholds by the terrain under them (the map's call steppable + not): {kinds}")
     if "landing_miss" in s:
         lm = s["landing_miss"]
         print(f"  landing miss (foothold to swing target): median {100 * lm['median']:.1f} cm, "
@@ -381,6 +429,10 @@ def main(argv=None) -> dict:
             print(f"paired by seed ({pair['common']} seeds in both): only the batch falls on "
                   f"{pair['only_batch']}, only the baseline on {pair['only_baseline']}; exact McNemar "
                   f"p = {pair['mcnemar_p']:.3f}")
+            left = paired(result["batch"], result["baseline"], "fell_or_left_seeds")
+            result["paired_fell_or_left"] = left
+            print(f"  fell or left the walkway: only the batch on {left['only_batch']}, only the baseline on "
+                  f"{left['only_baseline']}; exact McNemar p = {left['mcnemar_p']:.3f}")
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=1))
     return result

@@ -10,16 +10,18 @@ from sim.terrain import Terrain
 from srbd.batch_report import (
     PassageRules,
     batch_summary,
+    ground_truth_footholds,
     hole_passages,
     lane_change_at,
     lane_moves,
     lane_shares,
+    left_walkway,
     main,
     paired,
     stance_force_errors,
     unsteppable_footholds,
 )
-from srbd.experiments.walk import flat_under_foot
+from srbd.experiments.walk import flat_under_foot, ground_under_foot
 
 
 def _touchdowns(xs, ys, t0=1.0, period=0.33):
@@ -129,6 +131,47 @@ def test_unsteppable_footholds_are_told_apart_by_the_ground_truth_under_the_foot
     # on ground without holes a level foothold off the steppable cells is a margin one
     flat = unsteppable_footholds(Terrain.flat(), [[1.0, "left", 0.5, 0.0, 0.0, 0.5, 0.0, 0.0, False, True]])
     assert flat == [{"t": 1.0, "kind": "margin", "target_in_hole": False}]
+
+
+def test_ground_truth_counts_every_foothold_and_a_foothold_beside_the_walkway_is_leaving_it(tmp_path, capsys):
+    """Footholds on potholes seed 9 placed by hand on the top, a hole's floor, across its rim and beside the
+    walkway (|y| > 1 m, 5 cm lower), each with the map's call: the ground truth counts every one, steppable
+    or not, and the run with a foothold beside the walkway left it though it did not fall."""
+    from srbd.experiments.walk import make_terrain
+
+    terrain = make_terrain("potholes", 9)
+    x0, x1, y0, y1 = terrain.holes[0]
+    xc, yc = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    cases = [((0.4, 0.0), "level", True), ((xc, yc), "hole_floor", True),  # the map missed the hole
+             ((x1 - 0.03, yc), "rim", False), ((0.6, 1.3), "off_walkway", True),
+             ((0.5, -0.1), "level", False)]
+    rows = []
+    for k, (xy, kind, steppable) in enumerate(cases):
+        level = flat_under_foot(terrain, xy)
+        assert ground_under_foot(terrain, xy, level) == kind
+        rows.append([1.0 + 0.3 * k, "left", *xy, terrain.height_at(*xy), *xy, 0.0, steppable, level])
+    rows.append([3.0, "right", 0.4, 0.0, 0.0, 0.4, 0.0, 0.0, None, True])  # no map: not counted
+    counts = ground_truth_footholds(terrain, rows)
+    assert counts == {("level", True): 1, ("hole_floor", True): 1, ("rim", False): 1,
+                      ("off_walkway", True): 1, ("level", False): 1}
+    assert left_walkway(terrain, rows) and not left_walkway(terrain, rows[:3])
+    for name, seed, run_rows, fell in (("s9", 9, rows, False), ("s9b", 9, rows[:3], True)):
+        d = tmp_path / "b" / name
+        d.mkdir(parents=True)
+        metrics = {"fell": fell, "time_to_fall_s": 5.0 if fell else None, "duration_s": 20.0,
+                   "touchdown_log": run_rows, "stack_config": {}}
+        (d / "walk.json").write_text(json.dumps({"config": {"terrain": "potholes", "terrain_seed": seed},
+                                                 "metrics": metrics}))
+    s = batch_summary([tmp_path / "b"])
+    assert (s["falls"], s["left_walkway_seeds"], s["fell_or_left"]) == (1, [9], 2)
+    assert s["ground_truth"]["hole_floor_steppable"] == 2 and s["ground_truth"]["off_walkway_steppable"] == 1
+    assert s["ground_truth"]["level_not_steppable"] == 1 and s["ground_truth"]["rim_not_steppable"] == 2
+    main([str(tmp_path / "b")])
+    assert "left the walkway" in capsys.readouterr().out
+    # paired on falls or leaving: the seed only one batch left on is discordant
+    pair = paired({"seeds": [1, 2], "fell_or_left_seeds": [1]},
+                  {"seeds": [1, 2], "fell_or_left_seeds": [1, 2]}, "fell_or_left_seeds")
+    assert pair["only_baseline"] == [2] and pair["only_batch"] == [] and pair["mcnemar_p"] == 1.0
 
 
 def _write_run(d, seed, fell, steppable):

@@ -122,3 +122,6 @@ def test_walk_terrain_with_perception(tmp_path, terrain, terrain_seed, min_stepp
     assert abs(m["speed_error"]) < 0.1
     assert m["footholds_steppable_fraction"] >= min_steppable
     assert m["footholds_on_flat_fraction"] >= min_steppable
+    # every foothold counted once by the ground truth under it, none beside the walkway
+    assert sum(m["footholds_ground"].values()) == len(m["touchdown_log"])
+    assert m["footholds_ground"]["off_walkway"] == 0 and not m["left_walkway"]

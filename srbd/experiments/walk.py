@@ -21,7 +21,10 @@ Metrics: ``fell``, ``duration_s``, ``steps``, ``distance_m``, ``mean_speed`` (af
 ``commanded_speed``, ``lateral_drift_m`` (CoM y from the take-over to the end), ``lateral_excursion_m`` (its
 largest |change| on the way), foothold errors,
 footholds on steppable cells (perception's map when the foot landed)
-and on flat ground (terrain truth), ``touchdown_log`` (per touchdown: t, foot, landed x y z, target x y z,
+and on flat ground (terrain truth), ``footholds_ground`` (how many landed on each of :data:`GROUND_KINDS`,
+:func:`ground_under_foot`: level on the top, across a rim, on a hole's floor, beside the walkway),
+``left_walkway`` (a foothold beside a potholes walkway: the run did not fall but left the course),
+``touchdown_log`` (per touchdown: t, foot, landed x y z, target x y z,
 steppable, flat), the tracking and plan metrics of ``srbd.closed_loop.tracking_metrics`` (``plan_error_*``,
 ``mpc_switch_cost_ratio_*``), timing shares, real-time factor (wall clock; ``real_time_factor_cpu`` in CPU
 time).
@@ -95,6 +98,26 @@ def flat_under_foot(terrain, xy, half_length: float = 0.09, half_width: float = 
     return bool(np.ptp(h) < 0.005)
 
 
+GROUND_KINDS = ("level", "rim", "hole_floor", "off_walkway")
+
+
+def ground_under_foot(terrain, xy, flat: bool) -> str:
+    """What the terrain (ground truth) has under a foot centred at ``xy`` (m) that is level under it or
+    not (``flat``, :func:`flat_under_foot`): ``"rim"`` (not level: across an edge), ``"hole_floor"`` (level,
+    its centre in a hole of ``terrain.holes``), ``"off_walkway"`` (level, more than half the plane's depth
+    below the top elsewhere: beside a potholes walkway) or ``"level"`` (level on the top)."""
+    if not flat:
+        return "rim"
+    x, y = float(xy[0]), float(xy[1])
+    holes = np.asarray(terrain.holes, float).reshape(-1, 4)
+    if np.any((holes[:, 0] <= x) & (x <= holes[:, 1]) & (holes[:, 2] <= y) & (y <= holes[:, 3])):
+        return "hole_floor"
+    depth = -float(terrain.plane_height)
+    if depth > 0 and terrain.height_at(x, y) < -0.5 * depth:
+        return "off_walkway"
+    return "level"
+
+
 def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     import matplotlib.pyplot as plt
 
@@ -146,6 +169,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
     tds = result.touchdowns
     fh_err = [float(np.linalg.norm((pos - tgt)[:2])) for _, _, pos, tgt in tds]
     flat_ok = [flat_under_foot(terrain, pos[:2]) for _, _, pos, _ in tds]
+    ground = [ground_under_foot(terrain, pos[:2], ok) for (_, _, pos, _), ok in zip(tds, flat_ok)]
     steppable = float(np.mean(stack.touchdown_steppable)) if stack.touchdown_steppable else None
     summary = result.summary()
     mean_speed = distance / walked if walked > 0 else 0.0
@@ -195,6 +219,8 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "foothold_error_max_m": float(np.max(fh_err)) if fh_err else None,
         "footholds_on_flat_fraction": float(np.mean(flat_ok)) if flat_ok else None,
         "footholds_steppable_fraction": steppable,
+        "footholds_ground": {k: ground.count(k) for k in GROUND_KINDS},
+        "left_walkway": "off_walkway" in ground,
         "touchdown_log": [[float(t_), foot, *np.round(pos, 4).tolist(), *np.round(tgt, 4).tolist(),
                            bool(stack.touchdown_steppable[k]) if k < len(stack.touchdown_steppable) else None,
                            flat_ok[k]] for k, (t_, foot, pos, tgt) in enumerate(tds)],
