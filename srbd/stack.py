@@ -186,6 +186,10 @@ class StackConfig:
     at once; the lagging CoM otherwise built up a 0.5 m error that the MPC then corrected with a fall),
     ``lateral_return_speed`` (m/s; 0 = off): the MPC's lateral velocity reference gets (path y − CoM y) per
     second, clipped to ± this, a gentle return to the path that the carrot does not give,
+    ``lateral_return_deadband`` (m, >= 0; with ``lateral_return_speed``): the return acts only on the part
+    of |path y − CoM y| beyond this, so the CoM's ordinary lag behind a lane change is left to the carrot
+    and only a robot thrown off its path (a stagger round a hole that ends beside the walkway) is brought
+    back,
     ``lane_change_slowdown`` (with ``lane_offsets``; 1 = off): while the lane reference moves sideways the
     reference path moves forward at this fraction of ``speed`` (its x is the integral of that, the MPC's
     forward velocity reference the same): at 0.5 m/s and ``lane_rate`` 0.2 m/s a change of 0.45 m otherwise
@@ -310,6 +314,7 @@ class StackConfig:
     lane_walkway: float = 0.9
     lateral_error_limit: float | None = None
     lateral_return_speed: float = 0.0
+    lateral_return_deadband: float = 0.0
     lane_change_slowdown: float = 1.0
     lane_sweep: bool = False
     lane_line_tiebreak: bool = False
@@ -419,6 +424,8 @@ class StackConfig:
             raise ValueError(f"swing_down_speed must be > 0 m/s, got {self.swing_down_speed}")
         if not (np.isfinite(self.lateral_return_speed) and self.lateral_return_speed >= 0):
             raise ValueError(f"lateral_return_speed must be >= 0 m/s, got {self.lateral_return_speed}")
+        if not (np.isfinite(self.lateral_return_deadband) and self.lateral_return_deadband >= 0):
+            raise ValueError(f"lateral_return_deadband must be >= 0 m, got {self.lateral_return_deadband}")
         if not (np.isfinite(self.lane_change_slowdown) and 0 < self.lane_change_slowdown <= 1):
             raise ValueError(f"lane_change_slowdown must be in (0, 1], got {self.lane_change_slowdown}")
         if self.lane_change_slowdown != 1.0 and (not self.lane_offsets or self.lane_planner != "offsets"):
@@ -1109,12 +1116,15 @@ class ControllerStack:
 
     def _return_velocity(self, t: float, x) -> float:
         """Sideways velocity (m/s) added to the MPC's reference towards the reference path:
-        (path y − CoM y) / 1 s, clipped to ± ``lateral_return_speed`` (0: off). The position carrot
-        (``lateral_error_limit``) alone left a robot pushed off the walkway walking 3.8 m beside it."""
+        (path y − CoM y), less ``lateral_return_deadband`` towards 0, / 1 s, clipped to
+        ± ``lateral_return_speed`` (0: off). The position carrot (``lateral_error_limit``) alone left a
+        robot pushed off the walkway walking 3.8 m beside it."""
         cap = self.config.lateral_return_speed
         if cap <= 0 or self.home is None:
             return 0.0
-        return float(np.clip(self.reference_xy(t)[1] - float(x[1]), -cap, cap))
+        error = self.reference_xy(t)[1] - float(x[1])
+        beyond = np.sign(error) * max(abs(error) - self.config.lateral_return_deadband, 0.0)
+        return float(np.clip(beyond, -cap, cap))
 
     def _advance_lane(self, t: float) -> float:
         """The lane offset (m) at ``t``: towards the chosen lane at most ``lane_rate`` m/s."""

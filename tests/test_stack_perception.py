@@ -280,6 +280,15 @@ def test_lane_choice_clears_both_foot_lines(obstacles):
     assert carrot._return_velocity(t0 + 1.0, x) == 0.0  # off by default
     with pytest.raises(ValueError, match="lateral_return_speed"):
         StackConfig(lateral_return_speed=-0.1)
+    # lateral_return_deadband: only the error beyond it returns; within it, nothing
+    far_off = ControllerStack(StackConfig(perception=True, lateral_return_speed=0.2,
+                                          lateral_return_deadband=0.3))
+    far_off.home = np.array([0.0, 0.0])
+    for y, expected in ((-0.03, 0.0), (0.29, 0.0), (0.4, -0.1), (-0.45, 0.15), (2.4, -0.2)):
+        x[1] = y
+        assert far_off._return_velocity(t0 + 1.0, x) == pytest.approx(expected), y
+    with pytest.raises(ValueError, match="lateral_return_deadband"):
+        StackConfig(lateral_return_deadband=-0.1)
 
 
 def test_lane_sweep_checks_the_foot_lines_of_the_change_itself():
