@@ -232,6 +232,12 @@ class StackConfig:
     ``swing_to_safe_foothold`` (perception, the one-foothold repair: when the re-plan pinned to the safe
     foothold is infeasible, the swing foot still goes to that foothold, while the MPC's forces come from its
     own plan, whose foothold perception rejected; off: the foot follows that plan, into the hole),
+    ``swing_target_from_map`` (perception: the swing target's height is the map's at the target when they
+    differ by more than 1 cm: when the pinned re-plan fails, the MPC falls back to its own plan, whose
+    foothold was never checked against the map and whose height is the ground at the nominal foothold; at
+    the target's freeze (``freeze_fraction``) such a foothold inside a hole was aimed at the top's height,
+    and the foot dropped 4-5 cm onto the hole's floor, 6 of 2,367 footholds on potholes seeds 240-279, two
+    of them the start of a fall or a stagger off the walkway),
     ``swing_down_speed`` (m/s: after the planned touchdown the swing foot's reference keeps descending at
     this speed until contact, ``OscConfig.swing_down_speed``; a foot aimed at the surface's height over a
     hole otherwise takes 0.17 s to find its 5 cm deeper floor, the stance foot holding the CoM that long),
@@ -326,6 +332,7 @@ class StackConfig:
     step_timing_advance: float = 0.0
     step_timing_min_swing: float = 0.2
     swing_to_safe_foothold: bool = False
+    swing_target_from_map: bool = False
     swing_down_speed: float = 0.3
     swing_duration: float | None = None
     use_contact: bool = True
@@ -1075,6 +1082,8 @@ class ControllerStack:
         self._advanced_swing = None
         self._safe_swing_target = None  # (lift-off time, foothold (3,)): swing_to_safe_foothold's target
         self.safe_swing_stances = 0  # stances in which the swing foot went to a foothold the plan did not
+        self.swing_heights_from_map = 0  # swings whose target height swing_target_from_map corrected
+        self._height_corrected_swing = -np.inf  # the lift-off time of the last such swing
         self.gated_pins = 0  # pinned re-plans foothold_cost_gate found too costly
         self.gated_pins_replaced = 0  # ... and replaced by another candidate's re-plan
         self.gated_pins_soft = 0  # ... re-planned with the soft reach box (with pin_reach_slack)
@@ -1598,12 +1607,21 @@ class ControllerStack:
             replan(pinned[:1])
 
     def _swing_target_of(self, sol) -> np.ndarray:
-        """The swing foot's target (3,), m, world: the followed plan's next foothold, or in this swing the
-        safe foothold ``swing_to_safe_foothold`` keeps when the plan pinned to it was infeasible."""
+        """The swing foot's target (3,), m, world: the followed plan's next foothold (its height the map's
+        with ``swing_target_from_map``), or in this swing the safe foothold ``swing_to_safe_foothold`` keeps
+        when the plan pinned to it was infeasible."""
         safe = self._safe_swing_target
         if safe is not None and safe[0] == self.gait.fsm.swing_start:
             return safe[1].copy()
-        return np.array(sol.swing_target, float)
+        target = np.array(sol.swing_target, float)
+        if self.config.swing_target_from_map and self.perception.planner is not None:
+            ground = float(np.asarray(self.perception.planner.height(target[:2], default=np.nan)))
+            if np.isfinite(ground) and abs(ground - target[2]) > 0.01:
+                target[2] = ground
+                start = self.gait.fsm.swing_start
+                self.swing_heights_from_map += int(self._height_corrected_swing != start)
+                self._height_corrected_swing = start
+        return target
 
     def _perceive_foothold(self, replan, mode, stance_foot, sol, yaw) -> None:
         """The MPC's own next foothold checked against the map: on a not-steppable cell (or, with

@@ -835,3 +835,32 @@ def test_level_fallback_pins_the_top_between_holes_where_the_foot_rests_on_toe_a
         StackConfig(foothold_level_footprint=0.0)
     with pytest.raises(ValueError, match="'level'"):
         StackConfig(foothold_fallback="top")
+
+
+def test_swing_target_from_map_aims_a_foothold_inside_a_hole_at_the_holes_floor():
+    """``swing_target_from_map``: a followed plan's foothold inside a 5 cm deep hole at the top's height (the
+    MPC's own foothold after a failed pinned re-plan) is aimed at the map's floor; one on the top, or within
+    1 cm of the map, is left as it is; each swing counts once."""
+    from types import SimpleNamespace
+
+    from srbd.stack import ControllerStack
+
+    targets = {}
+    for on in (False, True):
+        stack = ControllerStack(StackConfig(perception=True, swing_target_from_map=on))
+        planner = stack.perception.planner
+        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+        hm = pmap.height_map
+        X, Y = hm.centers()
+        hole = (np.abs(X - 0.6) < 0.125) & (np.abs(Y) < 0.125)
+        planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+        in_hole = stack._swing_target_of(SimpleNamespace(swing_target=np.array([0.6, 0.02, 0.0])))
+        again = stack._swing_target_of(SimpleNamespace(swing_target=np.array([0.61, 0.0, 0.0])))
+        on_top = stack._swing_target_of(SimpleNamespace(swing_target=np.array([0.2, 0.0, 0.006])))
+        targets[on] = (in_hole, again, on_top, stack.swing_heights_from_map)
+    assert targets[False][0][2] == 0.0 and targets[False][3] == 0
+    assert targets[True][0][2] == pytest.approx(-0.05, abs=1e-6)
+    assert targets[True][1][2] == pytest.approx(-0.05, abs=1e-6)
+    np.testing.assert_array_equal(targets[True][0][:2], [0.6, 0.02])  # only the height changes
+    assert targets[True][2][2] == 0.006  # within 1 cm of the map: kept
+    assert targets[True][3] == 1  # one swing

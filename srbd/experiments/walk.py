@@ -230,6 +230,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "touchdowns_advanced": stack.touchdowns_advanced,
         "touchdown_advance_s": round(stack.touchdown_advance_s, 4),
         "safe_swing_stances": stack.safe_swing_stances,
+        "swing_heights_from_map": stack.swing_heights_from_map,
         "gated_pins": stack.gated_pins, "gated_pins_replaced": stack.gated_pins_replaced,
         "gated_pins_soft": stack.gated_pins_soft,
         **tracking_metrics(result, t_start),
