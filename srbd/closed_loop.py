@@ -99,11 +99,19 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch
 # has little lateral force. 4 of 180 fall on seeds 160-339 against the defaults' 7 (twenty-fourth to
 # twenty-sixth sessions; paired 3 against 5, McNemar p = 0.73, not established; add mpc__fz_min=0 to
 # reproduce the earlier defaults). Steps, stairs, potholes seed 4: no fall, every foothold steppable.
+# The swing target's height is the map's at the target (swing_target_from_map): when a pinned re-plan failed,
+# the MPC fell back to its own plan, whose foothold perception never checked and whose height is the ground
+# at the nominal foothold; frozen at 70 % of the swing, such a foothold inside a hole was aimed at the top's
+# height and the foot dropped 4-5 cm onto the floor (6 of 2,253 footholds on potholes seeds 240-279, the
+# start of the one fall and of a 2.5 m stagger off the walkway). With it, on those seeds, no fall against 1
+# and 2 runs that fell or left the walkway against 4 (twenty-eighth session, the Zen 1 machine type; paired
+# 0 against 2, McNemar p = 0.50, not established; add swing_target_from_map=false to reproduce the earlier
+# defaults). Steps and stairs: every digit the same (it never fires there).
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
                 "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1,"
                 "perception_map_extent=2.4;2.0,perception_map_offset=0.4;0,lane_lookahead=1.5,w_force=0.01,"
-                "osc_friction=0.9,mpc__fz_min=100")
+                "osc_friction=0.9,mpc__fz_min=100,swing_target_from_map=true")
 # Lanes judged on the terrain's hazard cells (not on ~steppable, whose eroded map edge made the outer lanes
 # look blocked), 12 cm clear (the old 6 cm plus the 6 cm foot disc ~steppable included), switching only for a
 # lane 0.2 m clearer (a step edge crosses every lane): the principled variant. Over potholes seeds 0-19 it

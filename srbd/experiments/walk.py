@@ -12,7 +12,8 @@ as a translational offset; ``--terrain-adapt true`` appends ``WALK_TERRAIN``: Co
 across terrain steps, foothold heights at the optimized footholds, step-aware swing, whole-foot
 steppability, a height map that keeps 0.8 m behind the body and reaches 1.6 m ahead and 1.0 m either side,
 lanes round the holes chosen 1.5 m ahead, the OSC weighing the MPC's stance wrench by 0.01 with a friction
-pyramid of 0.9, and the MPC planning at least 100 N of stance force). ``--residual-use affine`` feeds the
+pyramid of 0.9, the MPC planning at least 100 N of stance force, and the swing aimed at the map's height
+at its target). ``--residual-use affine`` feeds the
 residual the report's way, the full affine ``(Â, B̂, b̂)`` in every row, instead of ``WALK_RESIDUALS``
 (it makes the MPC diverge within a few steps);
 ``--impact-handling downweight|skip``: the estimator's treatment of the samples right after a touchdown.
