@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from srbd.experiments.walk import GROUND_KINDS
 from srbd.fall_events import EventRules, run_terrain, straddles, unloaded_stance_times
 
 DEFAULT_EVENT_RULES = EventRules()
@@ -143,7 +144,6 @@ def left_walkway(terrain, touchdowns) -> bool:
 
 
 UNSTEPPABLE_KINDS = ("rim", "hole_floor", "off_walkway", "margin")
-GROUND_KINDS = ("level", "rim", "hole_floor", "off_walkway")  # walk.GROUND_KINDS
 
 
 def lane_change_at(t, com_x, y_ref, x_at: float, window: float = 0.5, tol: float = 0.01) -> bool | None:

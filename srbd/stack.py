@@ -236,7 +236,7 @@ class StackConfig:
     differ by more than 1 cm: when the pinned re-plan fails, the MPC falls back to its own plan, whose
     foothold was never checked against the map and whose height is the ground at the nominal foothold; at
     the target's freeze (``freeze_fraction``) such a foothold inside a hole was aimed at the top's height,
-    and the foot dropped 4-5 cm onto the hole's floor, 6 of 2,367 footholds on potholes seeds 240-279, two
+    and the foot dropped 4-5 cm onto the hole's floor, 6 of 2,253 footholds on potholes seeds 240-279, two
     of them the start of a fall or a stagger off the walkway),
     ``swing_down_speed`` (m/s: after the planned touchdown the swing foot's reference keeps descending at
     this speed until contact, ``OscConfig.swing_down_speed``; a foot aimed at the surface's height over a
