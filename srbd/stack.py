@@ -1084,6 +1084,7 @@ class ControllerStack:
         self.safe_swing_stances = 0  # stances in which the swing foot went to a foothold the plan did not
         self.swing_heights_from_map = 0  # swings whose target height swing_target_from_map corrected
         self._height_corrected_swing = -np.inf  # the lift-off time of the last such swing
+        self._map_height_key = None  # (plan, perception updates, the map's height at its swing target)
         self.gated_pins = 0  # pinned re-plans foothold_cost_gate found too costly
         self.gated_pins_replaced = 0  # ... and replaced by another candidate's re-plan
         self.gated_pins_soft = 0  # ... re-planned with the soft reach box (with pin_reach_slack)
@@ -1615,7 +1616,12 @@ class ControllerStack:
             return safe[1].copy()
         target = np.array(sol.swing_target, float)
         if self.config.swing_target_from_map and self.perception.planner is not None:
-            ground = float(np.asarray(self.perception.planner.height(target[:2], default=np.nan)))
+            # the map's height changes only with a plan or a map update: look it up once for each pair
+            key = self._map_height_key
+            if key is None or key[0] is not sol or key[1] != self.perception.updates:
+                ground = float(np.asarray(self.perception.planner.height(target[:2], default=np.nan)))
+                self._map_height_key = key = (sol, self.perception.updates, ground)
+            ground = key[2]
             if np.isfinite(ground) and abs(ground - target[2]) > 0.01:
                 target[2] = ground
                 start = self.gait.fsm.swing_start
