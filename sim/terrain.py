@@ -53,6 +53,11 @@ class Terrain:
         holes.setflags(write=False)
         object.__setattr__(self, "holes", holes)
 
+    def in_hole(self, x: float, y: float) -> bool:
+        """Whether the point ``(x, y)`` (m) lies in one of the recorded ``holes`` (edges included)."""
+        h = self.holes
+        return bool(np.any((h[:, 0] <= x) & (x <= h[:, 1]) & (h[:, 2] <= y) & (y <= h[:, 3])))
+
     # ------------------------------------------------------------------ factories
     @classmethod
     def flat(cls, height: float = 0.0, friction: float = 1.0) -> Terrain:

@@ -107,18 +107,13 @@ def unsteppable_footholds(terrain, touchdowns) -> list[dict]:
     target inside a hole of ``terrain.holes``)."""
     from srbd.experiments.walk import ground_under_foot
 
-    holes = np.asarray(terrain.holes, float).reshape(-1, 4)
-
-    def in_hole(x: float, y: float) -> bool:
-        return bool(np.any((holes[:, 0] <= x) & (x <= holes[:, 1]) & (holes[:, 2] <= y) & (y <= holes[:, 3])))
-
     out = []
     for r in touchdowns:
         if r[8] is not False:  # steppable, or landed without a map
             continue
         kind = ground_under_foot(terrain, (r[2], r[3]), bool(r[9]))
         out.append({"t": float(r[0]), "kind": "margin" if kind == "level" else kind,
-                    "target_in_hole": in_hole(float(r[5]), float(r[6]))})
+                    "target_in_hole": terrain.in_hole(float(r[5]), float(r[6]))})
     return out
 
 

@@ -1619,7 +1619,7 @@ class ControllerStack:
             # the map's height changes only with a plan or a map update: look it up once for each pair
             key = self._map_height_key
             if key is None or key[0] is not sol or key[1] != self.perception.updates:
-                ground = float(np.asarray(self.perception.planner.height(target[:2], default=np.nan)))
+                ground = float(self.perception.planner.height(target[:2], default=np.nan))
                 self._map_height_key = key = (sol, self.perception.updates, ground)
             ground = key[2]
             if np.isfinite(ground) and abs(ground - target[2]) > 0.01:

@@ -281,6 +281,14 @@ def test_terrain_factories_and_validation():
     np.testing.assert_allclose(t.height([0.5, 1.2, 1.7, 5.0], 0.0), [0.0, 0.05, 0.1, 0.1])
     p = Terrain.potholes(holes=[(2.0, 0.0, 0.2, 0.2)], depth=0.05)
     np.testing.assert_allclose(p.height([2.0, 1.5, 2.0], [0.0, 0.0, 0.5]), [-0.05, 0.0, 0.0])
+    # the recorded holes agree with the boxes' ground: a point is in a hole where the ground is the floor
+    rng = np.random.default_rng(0)
+    q = Terrain.potholes(seed=3, depth=0.05)
+    xs, ys = rng.uniform(0.0, 8.0, 400), rng.uniform(-0.9, 0.9, 400)
+    floor = q.height(xs, ys) < -0.025
+    assert floor.any() and not floor.all()
+    assert [q.in_hole(x, y) for x, y in zip(xs, ys)] == list(floor)
+    assert not Terrain.flat().in_hole(0.0, 0.0)
     assert np.shape(Terrain.flat().height(np.zeros((3, 4)), 0.0)) == (3, 4)
     a, b = Terrain.random_blocks(seed=1), Terrain.random_blocks(seed=1)
     np.testing.assert_array_equal(a.boxes, b.boxes)

@@ -110,8 +110,7 @@ def ground_under_foot(terrain, xy, flat: bool) -> str:
     if not flat:
         return "rim"
     x, y = float(xy[0]), float(xy[1])
-    holes = np.asarray(terrain.holes, float).reshape(-1, 4)
-    if np.any((holes[:, 0] <= x) & (x <= holes[:, 1]) & (holes[:, 2] <= y) & (y <= holes[:, 3])):
+    if terrain.in_hole(x, y):
         return "hole_floor"
     depth = -float(terrain.plane_height)
     if depth > 0 and terrain.height_at(x, y) < -0.5 * depth:
