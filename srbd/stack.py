@@ -138,6 +138,10 @@ class StackConfig:
     ranked by their distance from the MPC's foothold with its part towards the stance foot, across the
     heading, counted this many times: a foot moved inward, under the CoM, can no longer stop the CoM's
     sideways swing, one moved outward or along the heading still can; 1 = the nearest),
+    ``foothold_outward_weight`` (the same for the part away from the stance foot: a foot moved outward
+    makes a wider step, which throws the CoM back the other way; on potholes seed 254 two such moves,
+    0.16 and 0.12 m, made steps 0.49 and 0.86 m wide and the stagger off the walkway, where a move 0.17 m
+    along the heading was safe; 1 = the nearest),
     ``foothold_retries`` (perception: when the re-plan pinned to a moved foothold is infeasible, try up to
     this many further candidates, each > 5 cm from the ones tried; 0 = keep the unpinned plan),
     ``foothold_cost_gate`` (perception with ``foothold_footprint``; > 1: a feasible pinned re-plan whose
@@ -295,6 +299,7 @@ class StackConfig:
     foothold_level_footprint: float = 0.14
     foothold_min_width: float = 0.0
     foothold_inward_weight: float = 1.0
+    foothold_outward_weight: float = 1.0
     foothold_retries: int = 0
     foothold_cost_gate: float = 0.0
     foothold_gate_tries: int = 4
@@ -415,8 +420,9 @@ class StackConfig:
             raise ValueError(f"foothold_stride_reach must be > 0 m, got {self.foothold_stride_reach}")
         if not (np.isfinite(self.foothold_min_width) and self.foothold_min_width >= 0):
             raise ValueError(f"foothold_min_width must be >= 0 m, got {self.foothold_min_width}")
-        if not (np.isfinite(self.foothold_inward_weight) and self.foothold_inward_weight >= 1):
-            raise ValueError(f"foothold_inward_weight must be >= 1, got {self.foothold_inward_weight}")
+        for name in ("foothold_inward_weight", "foothold_outward_weight"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 1):
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         object.__setattr__(self, "lane_offsets", tuple(float(d) for d in np.atleast_1d(self.lane_offsets)))
         if not all(np.isfinite(self.lane_offsets)):
             raise ValueError(f"lane_offsets must be finite (m), got {self.lane_offsets}")
@@ -1693,8 +1699,9 @@ class ControllerStack:
             if cfg.foothold_min_width > 0 and len(cands):
                 lateral = (cands[:, :2] - np.asarray(stance_foot, float)[:2]) @ outward
                 cands = cands[lateral >= cfg.foothold_min_width]
-            if cfg.foothold_inward_weight > 1 and len(cands) > 1:
-                cands = self._rank_inward(cands, target, yaw, outward, cfg.foothold_inward_weight)
+            if max(cfg.foothold_inward_weight, cfg.foothold_outward_weight) > 1 and len(cands) > 1:
+                cands = self._rank_lateral(cands, target, yaw, outward, cfg.foothold_inward_weight,
+                                           cfg.foothold_outward_weight)
             if len(cands):
                 perception.moved += int(np.linalg.norm(cands[0, :2] - target[:2]) > 1e-9)
             else:
@@ -1751,14 +1758,15 @@ class ControllerStack:
             self._safe_swing_target = (swing_start, np.array(tried[0], float))
 
     @staticmethod
-    def _rank_inward(cands, target, yaw: float, outward, weight: float) -> np.ndarray:
-        """``cands`` (C, 3) stably re-sorted by the distance from ``target`` with the part against
-        ``outward`` (2, the unit vector across the heading ``yaw`` towards the swing foot's side), i.e.
-        towards the stance foot, scaled by ``weight``."""
+    def _rank_lateral(cands, target, yaw: float, outward, inward_weight: float,
+                      outward_weight: float) -> np.ndarray:
+        """``cands`` (C, 3) stably re-sorted by the distance from ``target`` with the part across the
+        heading ``yaw`` scaled by ``outward_weight`` along ``outward`` (2, the unit vector towards the swing
+        foot's side) and by ``inward_weight`` against it, towards the stance foot."""
         d = cands[:, :2] - np.asarray(target, float)[:2]
         heading = np.array([np.cos(yaw), np.sin(yaw)])
         lateral = d @ outward
-        metric = np.hypot(d @ heading, np.where(lateral < 0, weight * lateral, lateral))
+        metric = np.hypot(d @ heading, lateral * np.where(lateral < 0, inward_weight, outward_weight))
         return cands[np.argsort(metric, kind="stable")]
 
     # ------------------------------------------------------------------------------------------------

@@ -518,19 +518,21 @@ def test_footstep_plan_pins_or_boxes_the_planned_footholds():
         StackConfig(footstep_region=-0.1)
 
 
-@pytest.mark.parametrize("weight", [1.0, 3.0])
-def test_inward_weight_moves_the_foot_out_of_a_hole_away_from_the_stance_foot(weight):
-    """``foothold_inward_weight``: a right foot aimed into a hole beside the left stance foot is pinned to
-    the whole-foot candidate nearest by the weighted distance (brute force over every candidate), which
-    for weight 1 is the plain nearest, on the inner side of the hole, and for 3 the outer side."""
+@pytest.mark.parametrize("inward, outward", [(1.0, 1.0), (3.0, 1.0), (3.0, 3.0)])
+def test_lateral_weights_move_the_foot_out_of_a_hole_inward_outward_or_along(inward, outward):
+    """``foothold_inward_weight`` and ``foothold_outward_weight``: a right foot aimed into a hole beside the
+    left stance foot is pinned to the whole-foot candidate nearest by the weighted distance (brute force
+    over every candidate): for weights 1 the plain nearest, on the inner side of the hole; for an inward
+    weight of 3 the outer side; with both 3 a foot moved along the heading, past the hole's end."""
     from types import SimpleNamespace
 
     from srbd.stack import ControllerStack
 
     stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
-                                        foothold_search_radius=0.3, foothold_inward_weight=weight))
+                                        foothold_search_radius=0.4, foothold_inward_weight=inward,
+                                        foothold_outward_weight=outward))
     planner = stack.perception.planner
-    _publish_hole(planner, -0.1)  # y from -0.225 to 0.025
+    _publish_hole(planner, -0.1)  # x from 0.475 to 0.725, y from -0.225 to 0.025
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
     pinned = []
 
@@ -540,17 +542,20 @@ def test_inward_weight_moves_the_foot_out_of_a_hole_away_from_the_stance_foot(we
 
     stack._perceive_foothold(replan, "left", stance, SimpleNamespace(swing_target=target), 0.0)
     (fh,) = pinned
-    cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.3)
+    cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
     d = cands[:, :2] - target[:2]
-    outward = -d[:, 1]  # the right foot's side is -y
-    metric = np.hypot(d[:, 0], np.where(outward < 0, weight * outward, outward))
+    lateral = -d[:, 1]  # the right foot's side is -y
+    metric = np.hypot(d[:, 0], lateral * np.where(lateral < 0, inward, outward))
     np.testing.assert_allclose(fh, cands[np.argmin(metric)])
-    if weight == 1.0:
+    if inward == 1.0:
         assert fh[1] > 0.025  # the nearest: between the hole and the stance foot
-    else:
+    elif outward == 1.0:
         assert fh[1] < -0.225  # beyond the hole, on the swing foot's own side
-    with pytest.raises(ValueError, match="foothold_inward_weight"):
-        StackConfig(foothold_inward_weight=0.5)
+    else:
+        assert abs(fh[0] - 0.6) > 0.125 and -0.225 < fh[1] < 0.025  # before or past the hole, in its band
+    for name in ("foothold_inward_weight", "foothold_outward_weight"):
+        with pytest.raises(ValueError, match=name):
+            StackConfig(**{name: 0.5})
 
 
 def _foot_lines_blocked(blocked, X, Y, x, y, half, clearance, dx, cell):
