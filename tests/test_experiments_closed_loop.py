@@ -35,6 +35,24 @@ def test_sweep_spec_fields_exist():
     assert len(edges) == 12  # 5 cm up and down, three times
 
 
+def test_walk_stack_option_that_the_terrain_options_would_replace_is_refused():
+    """With ``terrain_adapt`` the terrain options follow ``--stack``: a stack option they set to another
+    value would be replaced without a word, so the config refuses it; the base options the terrain options
+    are meant to replace, options they do not set and equal values pass, as does the same option after
+    ``WALK_TERRAIN`` without ``terrain_adapt`` (which the built override string then keeps)."""
+    from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK, WALK_TERRAIN, stack_config
+
+    base = WALK_STACK + "," + WALK_RESIDUALS
+    for extra in ("foothold_outward_weight=2", "swing_target_from_map=true", "mpc__fz_min=100.0"):
+        walk.Config(terrain="potholes", terrain_adapt=True, stack=base + "," + extra)
+    for extra in ("swing_target_from_map=false", "mpc__fz_min=0", "lane_offsets=0;0.2;-0.2"):
+        with pytest.raises(ValueError, match=extra.split("=")[0]):
+            walk.Config(terrain="potholes", terrain_adapt=True, stack=base + "," + extra)
+    walk.Config(terrain="potholes", terrain_adapt=False, stack=base + "," + WALK_TERRAIN + ",mpc__fz_min=0")
+    assert stack_config(base + "," + WALK_TERRAIN + ",mpc__fz_min=0").mpc.fz_min == 0.0
+    assert stack_config(base + ",mpc__fz_min=0," + WALK_TERRAIN).mpc.fz_min == 100.0  # what was refused
+
+
 def _run(module, name, tmp_path):
     record = run_experiment(name, module.run, module.Config.quick(), out=tmp_path, quick=True, progress=False)
     assert (tmp_path / f"{name}.png").exists()

@@ -74,6 +74,36 @@ class Config:
             raise ValueError(f"impact_handling must be none/downweight/skip, got {self.impact_handling!r}")
         if not self.duration > 0 or not self.gif_fps > 0 or self.push_duration < 0:
             raise ValueError("need duration > 0, gif_fps > 0, push_duration >= 0")
+        if self.stack is not None and self.terrain_adapt:
+            _check_stack_not_overridden(self.stack)
+
+
+def _stack_items(overrides: str) -> dict:
+    """``key=value`` items of an override string, the last of each key, values as float tuples where they
+    parse (so ``0.10`` and ``0.1`` agree)."""
+    items = {}
+    for item in (s for s in overrides.split(",") if s.strip()):
+        key, _, value = (s.strip() for s in item.partition("="))
+        try:
+            items[key] = tuple(float(v) for v in value.split(";"))
+        except ValueError:
+            items[key] = value.lower()
+    return items
+
+
+def _check_stack_not_overridden(stack: str) -> None:
+    """With ``terrain_adapt`` the terrain options are appended after ``stack``, so an option of ``stack``
+    that ``WALK_TERRAIN`` sets otherwise would be silently replaced: raise instead (options equal to
+    ``WALK_STACK``'s or ``WALK_RESIDUALS``' are the base the terrain options are meant to replace)."""
+    from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK, WALK_TERRAIN
+
+    base = _stack_items(WALK_STACK + "," + WALK_RESIDUALS)
+    terrain = _stack_items(WALK_TERRAIN)
+    for key, value in _stack_items(stack).items():
+        if base.get(key) != value and key in terrain and terrain[key] != value:
+            raise ValueError(f"--stack sets {key}, which --terrain-adapt true then sets back to its "
+                             f"WALK_TERRAIN value; use --terrain-adapt false with --stack "
+                             f"\"<WALK_STACK>,<WALK_RESIDUALS>,<WALK_TERRAIN>,{key}=...\"")
 
 
 def make_terrain(name: str, seed: int):
