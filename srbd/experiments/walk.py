@@ -78,29 +78,30 @@ class Config:
             _check_stack_not_overridden(self.stack)
 
 
-def _stack_items(overrides: str) -> dict:
-    """``key=value`` items of an override string, the last of each key, values as float tuples where they
-    parse (so ``0.10`` and ``0.1`` agree)."""
-    items = {}
-    for item in (s for s in overrides.split(",") if s.strip()):
-        key, _, value = (s.strip() for s in item.partition("="))
-        try:
-            items[key] = tuple(float(v) for v in value.split(";"))
-        except ValueError:
-            items[key] = value.lower()
-    return items
-
-
 def _check_stack_not_overridden(stack: str) -> None:
     """With ``terrain_adapt`` the terrain options are appended after ``stack``, so an option of ``stack``
     that ``WALK_TERRAIN`` sets otherwise would be silently replaced: raise instead (options equal to
-    ``WALK_STACK``'s or ``WALK_RESIDUALS``' are the base the terrain options are meant to replace)."""
-    from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK, WALK_TERRAIN
+    ``WALK_STACK``'s or ``WALK_RESIDUALS``' are the base the terrain options are meant to replace).
+    Values are compared as ``stack_config`` parses them."""
+    from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK, WALK_TERRAIN, stack_config
 
-    base = _stack_items(WALK_STACK + "," + WALK_RESIDUALS)
-    terrain = _stack_items(WALK_TERRAIN)
-    for key, value in _stack_items(stack).items():
-        if base.get(key) != value and key in terrain and terrain[key] != value:
+    def field(config, key):
+        return getattr(config.mpc, key[len("mpc__"):]) if key.startswith("mpc__") else getattr(config, key)
+
+    def same(a, b) -> bool:
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and bool(np.all(a == b))
+
+    def keys(overrides: str) -> set:
+        return {item.partition("=")[0].strip() for item in overrides.split(",") if item.strip()}
+
+    base_string = WALK_STACK + "," + WALK_RESIDUALS
+    own, base = stack_config(stack), stack_config(base_string)
+    kept = stack_config(stack + "," + WALK_TERRAIN)
+    for key in keys(stack):
+        value = field(own, key)
+        in_base = key in keys(base_string) and same(value, field(base, key))
+        if not in_base and not same(value, field(kept, key)):
             raise ValueError(f"--stack sets {key}, which --terrain-adapt true then sets back to its "
                              f"WALK_TERRAIN value; use --terrain-adapt false with --stack "
                              f"\"<WALK_STACK>,<WALK_RESIDUALS>,<WALK_TERRAIN>,{key}=...\"")
