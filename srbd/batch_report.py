@@ -98,44 +98,44 @@ def hole_passages(terrain, touchdowns, fall_time: float | None, rules: PassageRu
     return out
 
 
-def unsteppable_footholds(terrain, touchdowns) -> list[dict]:
+def foothold_ground(terrain, touchdowns) -> list[str]:
+    """The ground truth under each foothold (``touchdown_log`` rows): ``walk.ground_under_foot`` of its
+    landed xy and its logged level flag, one string per row. The functions below count these; a caller
+    needing several of them classifies once and passes ``ground``."""
+    from srbd.experiments.walk import ground_under_foot
+
+    return [ground_under_foot(terrain, (r[2], r[3]), bool(r[9])) for r in touchdowns]
+
+
+def unsteppable_footholds(terrain, touchdowns, ground: list[str] | None = None) -> list[dict]:
     """One dict per foothold perception did not call steppable (``touchdown_log`` rows whose steppable flag
     is False): ``t`` (s), ``kind`` by the ground truth under it (``"rim"``: not level under the foot,
     ``walk.flat_under_foot``; ``"hole_floor"``: level, its centre in a hole; ``"off_walkway"``: level, its
     centre below the top elsewhere; ``"margin"``: level on the top, so a cell the map's erosion of an edge
     or a mapping error made not steppable; ``walk.ground_under_foot``) and ``target_in_hole`` (its swing
-    target inside a hole of ``terrain.holes``)."""
-    from srbd.experiments.walk import ground_under_foot
-
-    out = []
-    for r in touchdowns:
-        if r[8] is not False:  # steppable, or landed without a map
-            continue
-        kind = ground_under_foot(terrain, (r[2], r[3]), bool(r[9]))
-        out.append({"t": float(r[0]), "kind": "margin" if kind == "level" else kind,
-                    "target_in_hole": terrain.in_hole(float(r[5]), float(r[6]))})
-    return out
+    target inside a hole of ``terrain.holes``). ``ground``: :func:`foothold_ground` of the rows, if known."""
+    ground = foothold_ground(terrain, touchdowns) if ground is None else ground
+    return [{"t": float(r[0]), "kind": "margin" if kind == "level" else kind,
+             "target_in_hole": terrain.in_hole(float(r[5]), float(r[6]))}
+            for r, kind in zip(touchdowns, ground) if r[8] is False]  # None: landed without a map
 
 
-def ground_truth_footholds(terrain, touchdowns) -> Counter:
+def ground_truth_footholds(terrain, touchdowns, ground: list[str] | None = None) -> Counter:
     """Every foothold with a map (``touchdown_log`` rows whose steppable flag is not None) counted by the
     ground truth under it (``walk.ground_under_foot``: ``level``, ``rim``, ``hole_floor``, ``off_walkway``)
     and the map's call: keys ``(kind, steppable)``. The map's call is what the issue's criterion counts; the
     ground truth shows what it missed (a hole floor or the ground beside the walkway the map calls
-    steppable)."""
-    from srbd.experiments.walk import ground_under_foot
-
-    return Counter((ground_under_foot(terrain, (r[2], r[3]), bool(r[9])), bool(r[8]))
-                   for r in touchdowns if r[8] is not None)
+    steppable). ``ground``: :func:`foothold_ground` of the rows, if known."""
+    ground = foothold_ground(terrain, touchdowns) if ground is None else ground
+    return Counter((kind, bool(r[8])) for r, kind in zip(touchdowns, ground) if r[8] is not None)
 
 
-def left_walkway(terrain, touchdowns) -> bool:
+def left_walkway(terrain, touchdowns, ground: list[str] | None = None) -> bool:
     """Whether any foothold (``touchdown_log`` rows) landed beside the walkway (ground truth): the run left
     the course, which the fall detector does not see (the ground beside a potholes walkway is only the
-    holes' depth lower)."""
-    from srbd.experiments.walk import ground_under_foot
-
-    return any(ground_under_foot(terrain, (r[2], r[3]), bool(r[9])) == "off_walkway" for r in touchdowns)
+    holes' depth lower). ``ground``: :func:`foothold_ground` of the rows, if known."""
+    ground = foothold_ground(terrain, touchdowns) if ground is None else ground
+    return "off_walkway" in ground
 
 
 UNSTEPPABLE_KINDS = ("rim", "hole_floor", "off_walkway", "margin")
@@ -264,13 +264,14 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         log = full if lane_run and {"x", "xref"} <= set(full) else None
         terrain = run_terrain(config)
         if terrain is not None:
-            ground.update(ground_truth_footholds(terrain, rows))
-            left = left_walkway(terrain, rows)
+            kinds = foothold_ground(terrain, rows)
+            ground.update(ground_truth_footholds(terrain, rows, kinds))
+            left = left_walkway(terrain, rows, kinds)
             if left:
                 left_seeds.append(config.get("terrain_seed"))
             if left or fell:
                 failed_seeds.append(config.get("terrain_seed"))
-            for u in unsteppable_footholds(terrain, rows):
+            for u in unsteppable_footholds(terrain, rows, kinds):
                 off_cells.update([u["kind"]])
                 off_cells[u["kind"] + "_aimed_in_hole"] += u["target_in_hole"]
         if terrain is not None and len(terrain.holes):

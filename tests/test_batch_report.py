@@ -10,6 +10,7 @@ from sim.terrain import Terrain
 from srbd.batch_report import (
     PassageRules,
     batch_summary,
+    foothold_ground,
     ground_truth_footholds,
     hole_passages,
     lane_change_at,
@@ -151,7 +152,10 @@ def test_ground_truth_counts_every_foothold_and_a_foothold_beside_the_walkway_is
         assert ground_under_foot(terrain, xy, level) == kind
         rows.append([1.0 + 0.3 * k, "left", *xy, terrain.height_at(*xy), *xy, 0.0, steppable, level])
     rows.append([3.0, "right", 0.4, 0.0, 0.0, 0.4, 0.0, 0.0, None, True])  # no map: not counted
+    kinds = foothold_ground(terrain, rows)
+    assert kinds == [c[1] for c in cases] + ["level"]
     counts = ground_truth_footholds(terrain, rows)
+    assert counts == ground_truth_footholds(terrain, rows, kinds)
     assert counts == {("level", True): 1, ("hole_floor", True): 1, ("rim", False): 1,
                       ("off_walkway", True): 1, ("level", False): 1}
     assert left_walkway(terrain, rows) and not left_walkway(terrain, rows[:3])
