@@ -1089,6 +1089,8 @@ class ControllerStack:
         self._safe_swing_target = None  # (lift-off time, foothold (3,)): swing_to_safe_foothold's target
         self.safe_swing_stances = 0  # stances in which the swing foot went to a foothold the plan did not
         self.swing_heights_from_map = 0  # swings whose target height swing_target_from_map corrected
+        self.fallback_stances = 0  # swings in which no whole foot fitted within foothold_search_radius
+        self._fallback_swing = None  # the lift-off time of the last such swing
         self._height_corrected_swing = -np.inf  # the lift-off time of the last such swing
         self._map_height_key = None  # (plan, perception updates, the map's height at its swing target)
         self.gated_pins = 0  # pinned re-plans foothold_cost_gate found too costly
@@ -1687,6 +1689,9 @@ class ControllerStack:
             perception.queries += 1
             cands = perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
                                                     radius=cfg.foothold_search_radius)
+            if len(cands) == 0 and self._fallback_swing != self.gait.fsm.swing_start:
+                self._fallback_swing = self.gait.fsm.swing_start
+                self.fallback_stances += 1
             if len(cands) == 0 and cfg.foothold_fallback_radius > cfg.foothold_search_radius:
                 cands = perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
                                                         radius=cfg.foothold_fallback_radius)

@@ -750,12 +750,12 @@ def test_fallback_footprint_finds_the_strip_between_holes_where_the_cell_fallbac
     aimed into the right hole finds no margined whole foot (±12 cm along, ±3 cm across) within 0.2 m, so
     the cell fallback pins the nearest steppable centre cell, on the hole's floor, too short once eroded
     for the foot (which lands across the rim); the foot's centre line of ±9 cm fits in the strip and is
-    pinned there, on the top."""
+    pinned there, on the top. ``fallback_stances`` counts the swings in which no whole foot fitted."""
     from types import SimpleNamespace
 
     from srbd.stack import ControllerStack
 
-    pinned = {}
+    pinned, fallbacks = {}, {}
     for option in (0.0, 0.09):
         stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
                                             foothold_height_at_target=True,
@@ -773,11 +773,18 @@ def test_fallback_footprint_finds_the_strip_between_holes_where_the_cell_fallbac
         assert len(stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.2)) == 0
 
         def replan(footholds=None, regions=None, option=option):
-            pinned[option] = np.array(footholds)[0]
+            pinned.setdefault(option, np.array(footholds)[0])  # the first swing's pin
             return SimpleNamespace(ok=True)
 
+        for swing_start in (1.0, 1.0, 1.35):  # two checks in one swing, one in the next
+            stack.gait.fsm.swing_start = swing_start
+            stack._perceive_foothold(replan, "left", np.array([0.3, 0.2, 0.0]),
+                                     SimpleNamespace(swing_target=target, cost=1.0), 0.0)
+        stack.gait.fsm.swing_start = 1.7  # a foothold on the open top: no fallback
         stack._perceive_foothold(replan, "left", np.array([0.3, 0.2, 0.0]),
-                                 SimpleNamespace(swing_target=target, cost=1.0), 0.0)
+                                 SimpleNamespace(swing_target=np.array([0.2, -0.6, 0.0]), cost=1.0), 0.0)
+        fallbacks[option] = stack.fallback_stances
+    assert fallbacks == {0.0: 2, 0.09: 2}  # the swings in which no whole foot fitted within 0.2 m
     cell, line = pinned[0.0], pinned[0.09]
     assert cell[2] == pytest.approx(-0.05, abs=1e-3) and -0.30 < cell[1] < -0.01  # the right hole's floor
     assert line[2] == pytest.approx(0.0, abs=1e-3) and -0.01 + 0.06 <= line[1] <= 0.21 - 0.06 + 1e-9
