@@ -107,11 +107,22 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch
 # and 2 runs that fell or left the walkway against 4 (twenty-eighth session, the Zen 1 machine type; paired
 # 0 against 2, McNemar p = 0.50, not established; add swing_target_from_map=false to reproduce the earlier
 # defaults). Steps and stairs: every digit the same (it never fires there).
+# A foothold perception moves out of a hole is the whole-foot candidate nearest the MPC's by a distance that
+# counts its move across the heading, towards the stance foot or away from it, twice (the inward and
+# outward weights; 1 = the nearest): a move along the heading wins more often. An inward move puts the foot
+# under the CoM, an outward one makes a wider step; on seed 254 two outward moves began a stagger off the
+# walkway. On potholes seeds 240-279, no run fell or left the walkway against the defaults' 2, 14 footholds
+# off steppable cells against 20, none beside the walkway against 10, 39 failed MPC solves against 73
+# (thirtieth session, the Zen 1 machine type; paired 0 against 2, McNemar p = 0.50, not established; add
+# foothold_inward_weight=1,foothold_outward_weight=1 to reproduce the earlier defaults). Fresh seeds
+# 370-377: neither fell nor left in either arm; with it every foothold on a steppable cell (2 of 456 off
+# without). Steps and stairs: touchdown for touchdown the same.
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
                 "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1,"
                 "perception_map_extent=2.4;2.0,perception_map_offset=0.4;0,lane_lookahead=1.5,w_force=0.01,"
-                "osc_friction=0.9,mpc__fz_min=100,swing_target_from_map=true")
+                "osc_friction=0.9,mpc__fz_min=100,swing_target_from_map=true,"
+                "foothold_inward_weight=2,foothold_outward_weight=2")
 # Lanes judged on the terrain's hazard cells (not on ~steppable, whose eroded map edge made the outer lanes
 # look blocked), 12 cm clear (the old 6 cm plus the 6 cm foot disc ~steppable included), switching only for a
 # lane 0.2 m clearer (a step edge crosses every lane): the principled variant. Over potholes seeds 0-19 it

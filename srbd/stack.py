@@ -141,7 +141,7 @@ class StackConfig:
     ``foothold_outward_weight`` (the same for the part away from the stance foot: a foot moved outward
     makes a wider step, which throws the CoM back the other way; on potholes seed 254 two such moves,
     0.16 and 0.12 m, made steps 0.49 and 0.86 m wide, the start of the stagger off the walkway; 1 = the
-    nearest),
+    nearest; ``WALK_TERRAIN`` sets both to 2, so a move along the heading wins more often),
     ``foothold_retries`` (perception: when the re-plan pinned to a moved foothold is infeasible, try up to
     this many further candidates, each > 5 cm from the ones tried; 0 = keep the unpinned plan),
     ``foothold_cost_gate`` (perception with ``foothold_footprint``; > 1: a feasible pinned re-plan whose
