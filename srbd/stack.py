@@ -142,6 +142,16 @@ class StackConfig:
     makes a wider step, which throws the CoM back the other way; on potholes seed 254 two such moves,
     0.16 and 0.12 m, made steps 0.49 and 0.86 m wide, the start of the stagger off the walkway; 1 = the
     nearest; ``WALK_TERRAIN`` sets both to 2, so a move along the heading wins more often),
+    ``foothold_capture`` (perception with ``foothold_footprint``: the whole-foot candidates that land
+    outward of the lateral capture point predicted at touchdown, by at least the lesser of
+    ``foothold_capture_margin`` (m) and the MPC's own foothold's margin, come first, in their order: a foot
+    landing inward of it cannot stop the CoM's sideways motion, which then carries the CoM past the new
+    stance foot; on potholes seed 389 perception moved a foot 0.1-0.2 m inward out of a hole, 3 cm beside
+    a CoM moving that way at 0.38 m/s, and the robot staggered off the walkway. The prediction is the
+    linear inverted pendulum's about the stance foot's line: ξ(t) = s + (ξ₀ − s) e^{ω t}, ξ₀ = p + v/ω,
+    ω = √(g / (z − z_s)), from the measured CoM over the plan's time to touchdown; when none within
+    ``foothold_search_radius`` lands outward of it, ``foothold_capture_radius`` (m, if larger) is searched
+    for one that does),
     ``foothold_retries`` (perception: when the re-plan pinned to a moved foothold is infeasible, try up to
     this many further candidates, each > 5 cm from the ones tried; 0 = keep the unpinned plan),
     ``foothold_cost_gate`` (perception with ``foothold_footprint``; > 1: a feasible pinned re-plan whose
@@ -300,6 +310,9 @@ class StackConfig:
     foothold_min_width: float = 0.0
     foothold_inward_weight: float = 1.0
     foothold_outward_weight: float = 1.0
+    foothold_capture: bool = False
+    foothold_capture_margin: float = 0.02
+    foothold_capture_radius: float = 0.0
     foothold_retries: int = 0
     foothold_cost_gate: float = 0.0
     foothold_gate_tries: int = 4
@@ -420,6 +433,11 @@ class StackConfig:
             raise ValueError(f"foothold_stride_reach must be > 0 m, got {self.foothold_stride_reach}")
         if not (np.isfinite(self.foothold_min_width) and self.foothold_min_width >= 0):
             raise ValueError(f"foothold_min_width must be >= 0 m, got {self.foothold_min_width}")
+        if not (np.isfinite(self.foothold_capture_radius) and self.foothold_capture_radius >= 0):
+            raise ValueError(f"foothold_capture_radius must be >= 0 m, got {self.foothold_capture_radius}")
+        if not np.isfinite(self.foothold_capture_margin):
+            raise ValueError(f"foothold_capture_margin must be finite (m), got "
+                             f"{self.foothold_capture_margin}")
         for name in ("foothold_inward_weight", "foothold_outward_weight"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -1091,6 +1109,7 @@ class ControllerStack:
         self.swing_heights_from_map = 0  # swings whose target height swing_target_from_map corrected
         self.fallback_stances = 0  # swings in which no whole foot fitted within foothold_search_radius
         self._fallback_swing = None  # the lift-off time of the last such swing
+        self.capture_reorders = 0  # checks in which foothold_capture put another candidate first
         self._height_corrected_swing = -np.inf  # the lift-off time of the last such swing
         self._map_height_key = None  # (plan, perception updates, the map's height at its swing target)
         self.gated_pins = 0  # pinned re-plans foothold_cost_gate found too costly
@@ -1492,7 +1511,7 @@ class ControllerStack:
                 if cfg.footstep_plan:
                     self._plan_footsteps(replan, mode, stance_foot, sol, yaw)
                 else:
-                    self._perceive_foothold(replan, mode, stance_foot, sol, yaw)
+                    self._perceive_foothold(replan, mode, stance_foot, sol, yaw, x=obs.x)
             self.mpc.solved_now = True
             if cfg.step_timing_advance > 0:
                 self._advance_touchdown(t, self.mpc.solution)
@@ -1637,7 +1656,7 @@ class ControllerStack:
                 self._height_corrected_swing = start
         return target
 
-    def _perceive_foothold(self, replan, mode, stance_foot, sol, yaw) -> None:
+    def _perceive_foothold(self, replan, mode, stance_foot, sol, yaw, x=None) -> None:
         """The MPC's own next foothold checked against the map: on a not-steppable cell (or, with
         ``foothold_footprint``, a foot not wholly on level steppable cells) re-plan with it moved to the
         nearest safe one, pinned; on a steppable cell the map only gave its height (at the nominal foothold,
@@ -1645,7 +1664,7 @@ class ControllerStack:
         pinned re-plan tries the next candidates (``foothold_min_width`` keeps them on the swing foot's side
         of the stance foot); with ``foothold_cost_gate`` a feasible one costing more than the gate times the
         free plan ``sol`` tries the next candidates. ``replan(footholds, regions)`` is one MPC solve of this
-        step."""
+        step. ``x`` (12,): the measured state, for ``foothold_capture``."""
         cfg = self.config
         perception = self.perception
         target = np.asarray(sol.swing_target, float)
@@ -1707,6 +1726,22 @@ class ControllerStack:
             if max(cfg.foothold_inward_weight, cfg.foothold_outward_weight) > 1 and len(cands) > 1:
                 cands = self._rank_lateral(cands, target, yaw, outward, cfg.foothold_inward_weight,
                                            cfg.foothold_outward_weight)
+            if cfg.foothold_capture and len(cands) and x is not None:
+                xi = self.lateral_capture_point(x, stance_foot, outward, float(sol.touchdown_time),
+                                                float(np.linalg.norm(self.params.gravity)))
+                first = cands[0]
+                cands, n_ok = self._capture_first(cands, target, outward, xi, cfg.foothold_capture_margin)
+                if n_ok == 0 and cfg.foothold_capture_radius > cfg.foothold_search_radius:
+                    wider = perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
+                                                            radius=cfg.foothold_capture_radius)
+                    if max(cfg.foothold_inward_weight, cfg.foothold_outward_weight) > 1 and len(wider) > 1:
+                        wider = self._rank_lateral(wider, target, yaw, outward, cfg.foothold_inward_weight,
+                                                   cfg.foothold_outward_weight)
+                    wider, n_wider = self._capture_first(wider, target, outward, xi,
+                                                         cfg.foothold_capture_margin)
+                    if n_wider:
+                        cands = wider
+                self.capture_reorders += int(np.any(cands[0] != first))
             if len(cands):
                 perception.moved += int(np.linalg.norm(cands[0, :2] - target[:2]) > 1e-9)
             else:
@@ -1761,6 +1796,27 @@ class ControllerStack:
             if self._safe_swing_target is None or self._safe_swing_target[0] != swing_start:
                 self.safe_swing_stances += 1
             self._safe_swing_target = (swing_start, np.array(tried[0], float))
+
+    @staticmethod
+    def lateral_capture_point(x, stance_foot, outward, dt: float, gravity: float) -> float:
+        """The capture point's coordinate (m) along ``outward`` (2, unit) predicted ``dt`` s ahead (clipped at
+        0) by the linear inverted pendulum on the stance foot's line: ξ₀ = p + v/ω from the CoM position
+        ``x[:2]`` and velocity ``x[6:8]``, ω = √(g / (z − z_s)), ξ = s + (ξ₀ − s) e^{ω dt}."""
+        x = np.asarray(x, float)
+        s = np.asarray(stance_foot, float)
+        omega = np.sqrt(gravity / max(float(x[2] - s[2]), 0.1))
+        xi0 = (x[:2] + x[6:8] / omega) @ outward
+        s_lat = s[:2] @ outward
+        return float(s_lat + (xi0 - s_lat) * np.exp(omega * max(dt, 0.0)))
+
+    @staticmethod
+    def _capture_first(cands, target, outward, xi: float, margin: float) -> np.ndarray:
+        """``cands`` (C, 3) stably partitioned: first those whose margin outward of the capture point ``xi``
+        (their coordinate along ``outward`` minus ``xi``) is at least the lesser of ``margin`` and the MPC
+        foothold ``target``'s, then the rest, each part in its order; and how many are in the first part."""
+        need = min(margin, float(np.asarray(target, float)[:2] @ outward) - xi)
+        ok = cands[:, :2] @ outward - xi >= need
+        return np.concatenate([cands[ok], cands[~ok]]), int(ok.sum())
 
     @staticmethod
     def _rank_lateral(cands, target, yaw: float, outward, inward_weight: float,

@@ -558,6 +558,53 @@ def test_lateral_weights_move_the_foot_out_of_a_hole_inward_outward_or_along(inw
             StackConfig(**{name: 0.5})
 
 
+def test_capture_point_puts_the_foot_that_stops_the_sideways_motion_first():
+    """``foothold_capture``: the right foot aimed into a hole beside the left stance foot, whose nearest
+    whole-foot candidate lies beside the stance foot's line. With the CoM swaying towards the stance foot
+    (0.3 m/s) that nearest one is pinned; with the CoM moving right at 0.5 m/s the predicted capture point
+    at touchdown lies right of it, and the first candidate (in the nearest order, brute force) whose margin
+    outward of the capture point is at least the lesser of 2 cm and the MPC foothold's is pinned instead.
+    The prediction is checked against the pendulum integrated by scipy."""
+    from types import SimpleNamespace
+
+    from scipy.integrate import solve_ivp
+
+    from srbd.stack import ControllerStack
+
+    stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
+    outward = np.array([0.0, -1.0])  # the right foot's side
+    sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)  # s from the solve
+    pinned = {}
+    for vy in (0.3, -0.5):
+        stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
+                                            foothold_search_radius=0.4, foothold_capture=True))
+        _publish_hole(stack.perception.planner, -0.1)  # x from 0.475 to 0.725, y from -0.225 to 0.025
+        x = np.zeros(12)
+        x[:3] = [0.35, 0.10, 0.9]
+        x[7] = vy
+
+        def replan(footholds=None, regions=None, vy=vy):
+            pinned[vy] = np.array(footholds)[0]
+            return SimpleNamespace(ok=True)
+
+        stack._perceive_foothold(replan, "left", stance, sol, 0.0, x=x)
+        assert stack.capture_reorders == int(vy < 0)
+        omega = np.sqrt(9.81 / 0.9)
+        path = solve_ivp(lambda _, z, w=omega: [z[1], w ** 2 * (z[0] - stance[1])], (0.0, 0.2), [0.10, vy],
+                         rtol=1e-10, atol=1e-12)
+        xi = -(path.y[0, -1] + path.y[1, -1] / omega)  # along outward (-y)
+        assert stack.lateral_capture_point(x, stance, outward, 0.2, 9.81) == pytest.approx(xi, abs=1e-6)
+        cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
+        cands = cands[np.argsort(np.linalg.norm(cands[:, :2] - target[:2], axis=1), kind="stable")]
+        need = min(0.02, target[:2] @ outward - xi)
+        first_ok = next(c for c in cands if c[:2] @ outward - xi >= need)
+        np.testing.assert_allclose(pinned[vy], first_ok)
+    assert pinned[0.3][1] > 0.025  # swaying towards the stance foot: the nearest, beside it
+    assert pinned[-0.5][1] < -0.225  # moving right: beyond the hole, on the swing foot's own side
+    with pytest.raises(ValueError, match="foothold_capture_margin"):
+        StackConfig(foothold_capture_margin=float("nan"))
+
+
 def _foot_lines_blocked(blocked, X, Y, x, y, half, clearance, dx, cell):
     """An obstacle cell overlapping the slice at ``x`` (± dx/2) within ``clearance`` of either foot line of
     a CoM at ``y`` (brute force over the map's cells)."""

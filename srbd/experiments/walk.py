@@ -27,6 +27,7 @@ and on flat ground (terrain truth), ``footholds_ground`` (how many landed on eac
 ``left_walkway`` (a foothold beside a potholes walkway: the run did not fall but left the course),
 ``foothold_fallback_stances`` (swings in which no whole foot fitted within ``foothold_search_radius``, so
 the fallbacks began: a wider radius, the centre line, ``foothold_fallback``),
+``foothold_capture_reorders`` (perception checks in which ``foothold_capture`` put another candidate first),
 ``touchdown_log`` (per touchdown: t, foot, landed x y z, target x y z,
 steppable, flat), the tracking and plan metrics of ``srbd.closed_loop.tracking_metrics`` (``plan_error_*``,
 ``mpc_switch_cost_ratio_*``), timing shares, real-time factor (wall clock; ``real_time_factor_cpu`` in CPU
@@ -264,6 +265,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "touchdown_advance_s": round(stack.touchdown_advance_s, 4),
         "safe_swing_stances": stack.safe_swing_stances,
         "foothold_fallback_stances": stack.fallback_stances,
+        "foothold_capture_reorders": stack.capture_reorders,
         "swing_heights_from_map": stack.swing_heights_from_map,
         "gated_pins": stack.gated_pins, "gated_pins_replaced": stack.gated_pins_replaced,
         "gated_pins_soft": stack.gated_pins_soft,
