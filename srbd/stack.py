@@ -1720,23 +1720,25 @@ class ControllerStack:
                     radius=max(cfg.foothold_search_radius, cfg.foothold_fallback_radius), half_width=0.0)
             # across the heading, towards the swing foot's side
             outward = np.array([-np.sin(yaw), np.cos(yaw)]) * (1.0 if mode == "right" else -1.0)
-            if cfg.foothold_min_width > 0 and len(cands):
-                lateral = (cands[:, :2] - np.asarray(stance_foot, float)[:2]) @ outward
-                cands = cands[lateral >= cfg.foothold_min_width]
-            if max(cfg.foothold_inward_weight, cfg.foothold_outward_weight) > 1 and len(cands) > 1:
-                cands = self._rank_lateral(cands, target, yaw, outward, cfg.foothold_inward_weight,
+
+            def kept_and_ranked(c):  # the min-width side rule, then the lateral ranking
+                if cfg.foothold_min_width > 0 and len(c):
+                    lateral = (c[:, :2] - np.asarray(stance_foot, float)[:2]) @ outward
+                    c = c[lateral >= cfg.foothold_min_width]
+                if max(cfg.foothold_inward_weight, cfg.foothold_outward_weight) > 1 and len(c) > 1:
+                    c = self._rank_lateral(c, target, yaw, outward, cfg.foothold_inward_weight,
                                            cfg.foothold_outward_weight)
+                return c
+
+            cands = kept_and_ranked(cands)
             if cfg.foothold_capture and len(cands) and x is not None:
                 xi = self.lateral_capture_point(x, stance_foot, outward, float(sol.touchdown_time),
                                                 float(np.linalg.norm(self.params.gravity)))
                 first = cands[0]
                 cands, n_ok = self._capture_first(cands, target, outward, xi, cfg.foothold_capture_margin)
                 if n_ok == 0 and cfg.foothold_capture_radius > cfg.foothold_search_radius:
-                    wider = perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
-                                                            radius=cfg.foothold_capture_radius)
-                    if max(cfg.foothold_inward_weight, cfg.foothold_outward_weight) > 1 and len(wider) > 1:
-                        wider = self._rank_lateral(wider, target, yaw, outward, cfg.foothold_inward_weight,
-                                                   cfg.foothold_outward_weight)
+                    wider = kept_and_ranked(perception.footprint_candidates(
+                        target[:2], yaw, cfg.foothold_footprint, radius=cfg.foothold_capture_radius))
                     wider, n_wider = self._capture_first(wider, target, outward, xi,
                                                          cfg.foothold_capture_margin)
                     if n_wider:
@@ -1810,7 +1812,7 @@ class ControllerStack:
         return float(s_lat + (xi0 - s_lat) * np.exp(omega * max(dt, 0.0)))
 
     @staticmethod
-    def _capture_first(cands, target, outward, xi: float, margin: float) -> np.ndarray:
+    def _capture_first(cands, target, outward, xi: float, margin: float) -> tuple[np.ndarray, int]:
         """``cands`` (C, 3) stably partitioned: first those whose margin outward of the capture point ``xi``
         (their coordinate along ``outward`` minus ``xi``) is at least the lesser of ``margin`` and the MPC
         foothold ``target``'s, then the rest, each part in its order; and how many are in the first part."""
