@@ -34,6 +34,11 @@ all of them. For the batch this gives
   path's lateral offset ``xref`` y, taken from its value at the start, sits within 1 cm of each lane
   ``|offset|``, and between lanes (a change under way); and the lane moves (``lane_moves``: the
   reference's y from one rest of 0.2 s to the next), with how many end back on lane 0;
+- the capture margin at touchdown (needs the per-tick log; ``capture_margins``): how far each foothold
+  after the start lands outward of the lateral capture point the CoM had at that moment about the stance
+  foot before it (the linear inverted pendulum on that foot's line, ``ControllerStack.lateral_capture_point``
+  with no time ahead), its percentiles and the share inward of it: a foot inward of it cannot stop the CoM's
+  sideways motion, which then carries the CoM past the new stance foot;
 - the stance force (needs the per-tick log): the runs with an unloaded stance after the stack's start
   (``srbd.fall_events.unloaded_stance_times``) and how many such stances, and how closely the stance foot's
   measured normal force follows the MPC's (``stance_force_errors``: the median and 90th percentile of
@@ -205,6 +210,27 @@ def stance_force_errors(t, mode, force, u_cmd, start_time: float) -> np.ndarray:
     return np.abs(measured - u_cmd[:, 2])[sel]
 
 
+def capture_margins(t, x, touchdowns, start_time: float, gravity: float = 9.81) -> np.ndarray:
+    """(n,) m: for each touchdown from ``start_time`` s that follows one of the other foot, how far the new
+    foot lands outward (away from the stance foot, across the heading: the yaw ``x[:, 5]`` at touchdown) of
+    the lateral capture point the CoM has then about the foot before it (``t`` (ticks,) s, ``x`` (ticks, 12)
+    the logged state, ``touchdowns`` the ``touchdown_log`` rows: t, side, landed x y z, ...). Negative:
+    inward of it, where the CoM goes on past the new stance foot."""
+    from srbd.stack import ControllerStack
+
+    t, x = np.asarray(t, float), np.asarray(x, float)
+    out = []
+    for before, row in zip(touchdowns[:-1], touchdowns[1:]):
+        if row[0] < start_time or row[1] == before[1] or row[0] > t[-1]:
+            continue
+        i = min(int(np.searchsorted(t, row[0])), len(t) - 1)
+        yaw = x[i, 5]
+        outward = np.array([-np.sin(yaw), np.cos(yaw)]) * (1.0 if row[1] == "left" else -1.0)
+        xi = ControllerStack.lateral_capture_point(x[i], before[2:5], outward, 0.0, gravity)
+        out.append(float(np.asarray(row[2:4], float) @ outward - xi))
+    return np.asarray(out)
+
+
 def _run_dirs(paths) -> list[Path]:
     """Run directories: each path with a ``walk.json``, or each sub-directory of a batch directory."""
     dirs = []
@@ -228,7 +254,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     seeds, fell_seeds, step_all, step_walk, passages, lanes = [], [], Counter(), Counter(), Counter(), []
     moves, unloaded, force_errors, off_cells = Counter(), Counter(), [], Counter()
     ground, left_seeds, failed_seeds = Counter(), [], []
-    miss, miss_off = [], []  # m: landed minus swing target, horizontal
+    miss, miss_off, margins = [], [], []  # m: landed minus swing target, horizontal; capture margins
     for d in dirs:
         record = json.loads((d / "walk.json").read_text())
         m, config = record["metrics"], record.get("config", {})
@@ -255,6 +281,8 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
             unloaded.update(runs=1, with_one=bool(times), stances=len(times))
             force_errors.append(stance_force_errors(full["t"], full["mode"], full["force"], full["u_cmd"],
                                                     start))
+        if "x" in full:
+            margins.append(capture_margins(full["t"], full["x"], rows, start))
         lane_run = bool(full) and bool(stack.get("lane_offsets"))
         if lane_run and "xref" in full:
             lanes.append(lane_shares(full["t"], full["xref"][:, 1], start, stack["lane_offsets"]))
@@ -310,6 +338,12 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         off_median = float(np.median(miss_off)) if miss_off else float("nan")
         out["landing_miss"] = {"median": float(np.median(every)), "p90": float(np.percentile(every, 90)),
                                "p99": float(np.percentile(every, 99)), "median_off_steppable": off_median}
+    captured = np.concatenate(margins) if margins else np.zeros(0)
+    if len(captured):
+        out["capture_margin"] = {"n": len(captured), "median": float(np.median(captured)),
+                                 "p1": float(np.percentile(captured, 1)),
+                                 "p99": float(np.percentile(captured, 99)),
+                                 "inward_fraction": float(np.mean(captured < 0))}
     if lanes:
         out["lane_shares_mean"] = {k: float(np.mean([s[k] for s in lanes])) for k in lanes[0]}
         out["lane_runs"] = len(lanes)
@@ -380,6 +414,11 @@ def _print(name: str, s: dict) -> None:
         print(f"  landing miss (foothold to swing target): median {100 * lm['median']:.1f} cm, "
               f"90th percentile {100 * lm['p90']:.1f} cm, 99th {100 * lm['p99']:.1f} cm; "
               f"off steppable cells median {100 * lm['median_off_steppable']:.1f} cm")
+    if "capture_margin" in s:
+        c = s["capture_margin"]
+        print(f"  capture margin at touchdown (outward of the CoM's lateral capture point, {c['n']} "
+              f"footholds): median {100 * c['median']:.1f} cm, 1st percentile {100 * c['p1']:.1f} cm, 99th "
+              f"{100 * c['p99']:.1f} cm; {100 * c['inward_fraction']:.1f} % inward of it")
     p = s["passages"]
     total = p["straddled"] + p["other"]
     if total:

@@ -10,6 +10,7 @@ from sim.terrain import Terrain
 from srbd.batch_report import (
     PassageRules,
     batch_summary,
+    capture_margins,
     foothold_ground,
     ground_truth_footholds,
     hole_passages,
@@ -324,3 +325,87 @@ def test_landing_miss_is_the_distance_from_each_foothold_to_its_target_after_the
     main([str(d)])
     out = capsys.readouterr().out
     assert "landing miss (foothold to swing target): median" in out and "cells median 4.0 cm" in out
+
+
+def _rotated(v, yaw):
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+
+
+@pytest.mark.parametrize("yaw", [0.0, np.pi / 2, -2.0])
+def test_capture_margin_of_a_foothold_against_the_pendulum_about_it(yaw):
+    """Analytic: the CoM 0.981 m over the right stance foot's ground (omega = sqrt(10) 1/s), 0.1 m left of
+    its line and moving left at 0.05 sqrt(10) m/s, so the capture point is 0.15 m left of the foot; a left
+    foot 0.35 m left of the stance foot lands 0.20 m outward of it, a right foot after a left one the mirror.
+    The scene is turned by ``yaw``. Independent: about the new foot the pendulum carries the CoM beyond the
+    foot's line, outward, exactly when the margin is negative (solve_ivp over random states)."""
+    from scipy.integrate import solve_ivp
+
+    g, z = 9.81, 0.981
+    omega = np.sqrt(g / z)
+    stance = np.array([1.0, -0.1])
+    rows, xs = [], []
+    for k, (side, lateral, foot_lateral) in enumerate((("right", 0.0, 0.0), ("left", 0.1, 0.35))):
+        foot = stance + _rotated([0.2 * k, foot_lateral], yaw)
+        rows.append([1.0 + k, side, *foot, 0.0, *foot, 0.0, True, True])
+        state = np.zeros(12)
+        state[:2] = stance + _rotated([0.1, lateral], yaw)
+        state[2], state[5] = z, yaw
+        state[6:8] = _rotated([0.5, 0.05 * omega], yaw)
+        xs.append(state)
+    margins = capture_margins([1.0, 2.0], np.array(xs), rows, start_time=0.5, gravity=g)
+    np.testing.assert_allclose(margins, [0.20], atol=1e-12)
+    # the mirror: a right foot after a left one, 0.35 m to the right of it, the CoM moving right
+    mirror = [[1.0, "left", *stance, 0.0, *stance, 0.0, True, True],
+              [2.0, "right", *(stance + _rotated([0.2, -0.35], yaw)), 0.0, 0, 0, 0.0, True, True]]
+    x_m = np.array(xs)
+    x_m[1, :2] = stance + _rotated([0.1, -0.1], yaw)
+    x_m[1, 6:8] = _rotated([0.5, -0.05 * omega], yaw)
+    np.testing.assert_allclose(capture_margins([1.0, 2.0], x_m, mirror, 0.5, g), [0.20], atol=1e-12)
+    # before the start, or the same foot twice: not counted
+    assert len(capture_margins([1.0, 2.0], np.array(xs), rows, start_time=2.5, gravity=g)) == 0
+    assert len(capture_margins([1.0, 2.0], np.array(xs), [rows[1], rows[1]], 0.5, g)) == 0
+
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        lateral, v, foot_lateral = rng.uniform(-0.1, 0.2), rng.uniform(-0.5, 0.5), rng.uniform(0.0, 0.4)
+        x1 = np.zeros((2, 12))
+        x1[1, :2] = stance + _rotated([0.0, lateral], yaw)
+        x1[1, 2], x1[1, 5] = z, yaw
+        x1[1, 6:8] = _rotated([0.0, v], yaw)
+        rows_r = [rows[0], [2.0, "left", *(stance + _rotated([0.0, foot_lateral], yaw)), 0.0, 0, 0, 0, True,
+                            True]]
+        (margin,) = capture_margins([1.0, 2.0], x1, rows_r, 0.5, g)
+        # lateral coordinate relative to the new foot: y'' = omega^2 y
+        sol = solve_ivp(lambda _, s: [s[1], omega ** 2 * s[0]], (0.0, 3.0), [lateral - foot_lateral, v],
+                        rtol=1e-10, atol=1e-12)
+        carried_past = sol.y[0, -1] > 0  # beyond the new foot's line, outward, after 3 s
+        if abs(margin) > 1e-3:
+            assert carried_past == (margin < 0), (lateral, v, foot_lateral, margin)
+
+
+def test_batch_summary_reports_the_capture_margins_of_a_logged_run(tmp_path, capsys):
+    """Alternating footholds 0.15 m either side of a CoM walking straight along x at 0.9 m over the ground,
+    no lateral speed: each foot lands 0.15 m outward of the capture point; those before the start are left
+    out."""
+    from sim.logging import TickLogger
+
+    t = np.arange(0.0, 3.0, 0.01)
+    x = np.zeros((len(t), 12))
+    x[:, 0], x[:, 2], x[:, 6] = 0.5 * t, 0.9, 0.5
+    rows = [[0.3 * (k + 1), "left" if k % 2 else "right", 0.15 * (k + 1), 0.15 if k % 2 else -0.15, 0.0,
+             0.0, 0.0, 0.0, True, True] for k in range(9)]
+    d = tmp_path / "s1"
+    with TickLogger(d / "log") as log:
+        for i in range(len(t)):
+            log.record(t=t[i], x=x[i])
+    metrics = {"fell": False, "time_to_fall_s": None, "duration_s": 3.0, "touchdown_log": rows,
+               "stack_config": {"standing_time": 0.5, "weight_shift_time": 0.5}}
+    (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": 1},
+                                             "metrics": metrics}))
+    c = batch_summary([d])["capture_margin"]
+    assert c["n"] == 6 and c["inward_fraction"] == 0.0  # the touchdowns at 1.2-2.7 s, after the start
+    assert c["median"] == pytest.approx(0.15) and c["p1"] == pytest.approx(0.15)
+    main([str(d)])
+    assert "capture margin at touchdown (outward of the CoM's lateral capture point, 6 footholds): median " \
+           "15.0 cm" in capsys.readouterr().out
