@@ -411,9 +411,11 @@ def _print(name: str, s: dict) -> None:
         print(f"  footholds by the terrain under them (the map's call steppable + not): {kinds}")
     if "landing_miss" in s:
         lm = s["landing_miss"]
+        off_miss = lm["median_off_steppable"]
+        off_text = f"off steppable cells median {100 * off_miss:.1f} cm" if np.isfinite(off_miss) else \
+            "none off steppable cells"
         print(f"  landing miss (foothold to swing target): median {100 * lm['median']:.1f} cm, "
-              f"90th percentile {100 * lm['p90']:.1f} cm, 99th {100 * lm['p99']:.1f} cm; "
-              f"off steppable cells median {100 * lm['median_off_steppable']:.1f} cm")
+              f"90th percentile {100 * lm['p90']:.1f} cm, 99th {100 * lm['p99']:.1f} cm; {off_text}")
     if "capture_margin" in s:
         c = s["capture_margin"]
         print(f"  capture margin at touchdown (outward of the CoM's lateral capture point, {c['n']} "

@@ -325,6 +325,11 @@ def test_landing_miss_is_the_distance_from_each_foothold_to_its_target_after_the
     main([str(d)])
     out = capsys.readouterr().out
     assert "landing miss (foothold to swing target): median" in out and "cells median 4.0 cm" in out
+    rows[4][8] = rows[5][8] = True  # every foothold on steppable cells: no median of none
+    (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": 1},
+                                             "metrics": metrics}))
+    main([str(d)])
+    assert "; none off steppable cells" in capsys.readouterr().out
 
 
 def _rotated(v, yaw):
