@@ -152,8 +152,8 @@ class StackConfig:
     ω = √(g / (z − z_s)), from the measured CoM over the plan's time to touchdown; when none within
     ``foothold_search_radius`` lands outward of it, ``foothold_capture_radius`` (m, if larger) is searched
     for one that does; off: with a 0.3 m radius, on 160 potholes seeds 1 run fell or left the walkway
-    against the defaults' 3, not established, and on seed 259 the wider search took a foothold past the
-    MPC's reach box, whose pinned re-plan failed on every other solve),
+    against the defaults' 3, not established, and on seed 259 the wider search took a foothold at the
+    edge of the MPC's reach box, whose pinned re-plan failed on every other solve),
     ``foothold_retries`` (perception: when the re-plan pinned to a moved foothold is infeasible, try up to
     this many further candidates, each > 5 cm from the ones tried; 0 = keep the unpinned plan),
     ``foothold_cost_gate`` (perception with ``foothold_footprint``; > 1: a feasible pinned re-plan whose
