@@ -333,8 +333,10 @@ def test_landing_miss_is_the_distance_from_each_foothold_to_its_target_after_the
 
 
 def _rotated(v, yaw):
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+    """(2,) ``v`` turned by ``yaw`` (rad) about the vertical."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler("z", yaw).apply([v[0], v[1], 0.0])[:2]
 
 
 @pytest.mark.parametrize("yaw", [0.0, np.pi / 2, -2.0])
