@@ -264,6 +264,22 @@ def steppable_mask(height_map: HeightMap, reach: tuple[float, float], config: St
     return ok, grad
 
 
+def foot_holding_regions(mask: np.ndarray, half_length: float, half_width: float, yaw: float,
+                         cell_size: float) -> np.ndarray:
+    """(ny, nx) bool: the cells of ``mask`` in its connected regions (8-connected) that hold a whole
+    ``half_length`` × ``half_width`` (m) foot rectangle at heading ``yaw`` (rad) somewhere: a pothole's
+    floor too small for the foot drops out whole, while the top around it keeps even its narrow strips and
+    the cells by a rim (unlike :func:`foot_fit_mask`, which keeps only the cells a fitted foot covers)."""
+    m = np.asarray(mask, bool)
+    kernel = foot_kernel_cells(half_length, half_width, yaw, cell_size)
+    centres = cv2.erode(m.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    n, labels = cv2.connectedComponents(m.astype(np.uint8), connectivity=8)
+    holding = np.zeros(n, bool)
+    holding[np.unique(labels[centres.astype(bool)])] = True
+    holding[0] = False  # label 0 is the background (not in mask)
+    return holding[labels] & m
+
+
 def foot_fit_mask(mask: np.ndarray, half_length: float, half_width: float, cell_size: float,
                   headings: int = 4) -> np.ndarray:
     """(ny, nx) bool: the cells of ``mask`` covered by a ``half_length`` × ``half_width`` (m) foot rectangle

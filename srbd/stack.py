@@ -127,7 +127,12 @@ class StackConfig:
     hole; ``"level"``: the nearest point within the search radius whose centre cell is steppable and
     whose foot line, ``foothold_level_footprint`` m either way along the heading, lies on mapped ground level
     (1 cm) with it, steppable or not: toe and heel rest at the centre's height, and no higher ground, a hole's
-    rim, stops the foot short of it, as it does a foot aimed at a hole's floor; then the nearest cell),
+    rim, stops the foot short of it, as it does a foot aimed at a hole's floor; then the nearest cell;
+    ``"region"``: the nearest steppable centre cell in a steppable region that holds a whole foot
+    (``foothold_region_footprint`` m either way along the heading, ±3 cm across) somewhere,
+    ``perception.heightmap.foot_holding_regions``: the nearest cell, except that a hole's floor too small
+    for the foot is never taken, so the foot goes to the top by the rim, where it lands anyway),
+    ``foothold_region_footprint`` (m, > 0: that half-length, the foot's toe-heel 0.09 m),
     ``foothold_level_footprint`` (m, > 0: that half-length; 0.14 = the foot's toe-heel half-length 0.09 m
     and 5 cm for the swing's descent: a 25 cm hole's floor holds a line of ±11 cm, but a foot coming down
     into it meets the rim), ``foothold_min_width`` (m,
@@ -309,6 +314,7 @@ class StackConfig:
     foothold_fallback: str = "cell"
     foothold_stride_reach: float = 0.35
     foothold_level_footprint: float = 0.14
+    foothold_region_footprint: float = 0.09
     foothold_min_width: float = 0.0
     foothold_inward_weight: float = 1.0
     foothold_outward_weight: float = 1.0
@@ -426,11 +432,14 @@ class StackConfig:
         if self.foothold_fallback_footprint > self.foothold_footprint:
             raise ValueError("foothold_fallback_footprint must be at most foothold_footprint "
                              f"({self.foothold_footprint} m), got {self.foothold_fallback_footprint}")
-        if self.foothold_fallback not in ("cell", "support", "stride", "shorter", "level"):
-            raise ValueError("foothold_fallback must be 'cell', 'support', 'stride', 'shorter' or 'level', "
+        if self.foothold_fallback not in ("cell", "support", "stride", "shorter", "level", "region"):
+            raise ValueError("foothold_fallback must be 'cell', 'support', 'stride', 'shorter', 'level' or "
+                             "'region', "
                              f"got {self.foothold_fallback!r}")
         if not (np.isfinite(self.foothold_level_footprint) and self.foothold_level_footprint > 0):
             raise ValueError(f"foothold_level_footprint must be > 0 m, got {self.foothold_level_footprint}")
+        if not (np.isfinite(self.foothold_region_footprint) and self.foothold_region_footprint > 0):
+            raise ValueError(f"foothold_region_footprint must be > 0 m, got {self.foothold_region_footprint}")
         if not (np.isfinite(self.foothold_stride_reach) and self.foothold_stride_reach > 0):
             raise ValueError(f"foothold_stride_reach must be > 0 m, got {self.foothold_stride_reach}")
         if not (np.isfinite(self.foothold_min_width) and self.foothold_min_width >= 0):
@@ -755,16 +764,39 @@ class PerceptionModule:
             return np.zeros((0, 3))
         return np.column_stack([np.asarray(xy, float)[:2] + off[keep], h[keep, centre]])
 
+    def region_cell(self, xy, yaw: float, half_length: float) -> np.ndarray | None:
+        """The steppable cell centre (3,) nearest ``xy`` within the planner's ``max_move`` whose steppable
+        region (8-connected) holds a whole foot, ``half_length`` m along the heading ``yaw`` and ±3 cm
+        across, somewhere (``perception.heightmap.foot_holding_regions``), or None (or no map)."""
+        from perception.heightmap import foot_holding_regions
+
+        if self.planner is None or self.planner.map is None:
+            return None
+        pmap = self.planner.map
+        hm = pmap.height_map
+        ok = foot_holding_regions(pmap.steppable, half_length, 0.03, yaw, hm.cell_size)
+        iy, ix = np.nonzero(ok)
+        if not len(iy):
+            return None
+        centres = hm.cell_center(iy, ix)
+        d = np.hypot(*(centres - np.asarray(xy, float)[:2]).T)
+        k = int(np.argmin(d))
+        if d[k] > self.planner.config.max_move:
+            return None
+        return np.array([centres[k, 0], centres[k, 1], hm.heights[iy[k], ix[k]]])
+
     def fallback_foothold(self, xy, yaw: float, half_length: float, kind: str = "cell",
                           radius: float = 0.2, stride_reach: float = 0.35,
-                          stance_foot=None, level_half_length: float = 0.14) -> np.ndarray | None:
+                          stance_foot=None, level_half_length: float = 0.14,
+                          region_half_length: float = 0.09) -> np.ndarray | None:
         """A foothold (3,) for ``xy`` when no whole foot fits nearby (``StackConfig.foothold_fallback``):
         ``"cell"`` the nearest steppable centre cell (:meth:`query`); ``"stride"`` first a whole-foot one on
         the heading line within ``stride_reach`` m (4 cm across), then the cell; ``"shorter"`` the same, but
         only a spot between ``stance_foot`` (3,) and ``xy`` along the heading (up to 5 cm past the stance
         foot): a shorter step, never a longer one across what blocks ``xy``; ``"support"``
         :meth:`footprint_best_support` within ``radius``; ``"level"`` the first of :meth:`level_candidates`
-        within ``radius`` (``level_half_length`` m), then the cell. None without one; counts a move."""
+        within ``radius`` (``level_half_length`` m), then the cell; ``"region"`` :meth:`region_cell`
+        (``region_half_length`` m), then the cell. None without one; counts a move."""
         if kind == "shorter" and stance_foot is None:
             raise ValueError("the 'shorter' fallback needs the stance foot")
         if kind in ("stride", "shorter"):
@@ -785,6 +817,10 @@ class PerceptionModule:
             if not len(level):
                 return self.query(xy)
             fh = level[0]
+        elif kind == "region":
+            fh = self.region_cell(xy, yaw, region_half_length)
+            if fh is None:
+                return self.query(xy)
         else:
             return self.query(xy)  # (counts its own move)
         self.moved += int(fh is not None and np.linalg.norm(fh[:2] - np.asarray(xy, float)[:2]) > 1e-9)
@@ -1753,7 +1789,8 @@ class ControllerStack:
                     target[:2], yaw, cfg.foothold_footprint, cfg.foothold_fallback,
                     radius=max(cfg.foothold_search_radius, cfg.foothold_fallback_radius),
                     stride_reach=cfg.foothold_stride_reach, stance_foot=stance_foot,
-                    level_half_length=cfg.foothold_level_footprint)
+                    level_half_length=cfg.foothold_level_footprint,
+                    region_half_length=cfg.foothold_region_footprint)
                 cands = np.zeros((0, 3)) if fh is None else fh[None, :]
         else:
             fh = perception.query(target[:2])

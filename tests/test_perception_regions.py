@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from perception.heightmap import HeightMap
 from perception.planner import PlannerMap
@@ -147,6 +148,46 @@ def test_foot_fit_mask_equals_brute_force(seed):
     assert pmap.steppable[floor].all() and not fit[floor].any()  # 16 cm of floor: no 24 cm foot
     far = (np.abs(X - 0.8) > 0.4) & (np.abs(X - 1.3) > 0.2) & (X > 0.2) & (np.abs(Y) < 0.4)
     assert fit[far].mean() > 0.5  # the pepper removes some, but the walkway mostly stays
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_foot_holding_regions_against_labelled_regions_and_every_placement(seed):
+    """``perception.heightmap.foot_holding_regions`` against scipy's labelling of the 8-connected regions and
+    every placement of the foot: a region stays whole when one placement fits in it, else it goes. On the
+    peppered walkway with the 17 cm floor of a 25 cm pothole: the floor goes, the walkway stays with its
+    cells by the rim. An 18 x 40 cm floor holds the ±9 cm foot across the heading only."""
+    from perception.heightmap import foot_holding_regions
+
+    def brute(mask, half_length, yaw):
+        labels, _ = ndimage.label(mask, structure=np.ones((3, 3)))
+        kernel = foot_kernel_cells(half_length, 0.03, yaw, CELL).astype(bool)
+        r = kernel.shape[0] // 2
+        dy, dx = (d - r for d in np.nonzero(kernel))
+        ny, nx = mask.shape
+        keep = set()
+        for iy in range(ny):
+            for ix in range(nx):
+                cy, cx = iy + dy, ix + dx
+                if (cy.min() >= 0 and cx.min() >= 0 and cy.max() < ny and cx.max() < nx
+                        and mask[cy, cx].all()):
+                    keep.add(int(labels[iy, ix]))
+        return np.isin(labels, sorted(keep)) & mask
+
+    rng = np.random.default_rng(seed)
+    pmap, X, Y = _terrain()
+    mask = pmap.steppable & (rng.random(pmap.steppable.shape) > 0.02)
+    for yaw in (0.0, 0.4):
+        regions = foot_holding_regions(mask, 0.12, 0.03, yaw, CELL)
+        np.testing.assert_array_equal(regions, brute(mask, 0.12, yaw))
+    floor = (np.abs(X - 0.8) < 0.085) & (np.abs(Y) < 0.085)
+    assert mask[floor].any() and not regions[floor].any()
+    by_rim = mask & ~floor & (np.abs(X - 0.8) < 0.2) & (np.abs(Y) < 0.2)
+    assert by_rim.any() and regions[by_rim].all()  # foot_fit_mask drops some of these, this keeps them
+    long_floor = (np.abs(X - 0.8) < 0.09) & (np.abs(Y) < 0.2)
+    for yaw, holds in ((0.0, False), (np.pi / 2, True)):
+        regions = foot_holding_regions(long_floor, 0.09, 0.03, yaw, CELL)
+        np.testing.assert_array_equal(regions, brute(long_floor, 0.09, yaw))
+        assert regions[long_floor].all() == holds and regions[long_floor].any() == holds
 
 
 def test_steppable_mask_with_foot_fit_drops_a_small_floor_only():

@@ -896,6 +896,50 @@ def test_level_fallback_pins_the_top_between_holes_where_the_foot_rests_on_toe_a
         StackConfig(foothold_fallback="top")
 
 
+def test_region_fallback_takes_the_top_by_the_rim_where_the_cell_fallback_takes_a_floor_too_small():
+    """``foothold_fallback="region"``: the scene of the level test (two 5 cm deep holes 24 cm long, a 30 cm
+    gap, wide across). A foot aimed into the first finds no margined whole foot within 0.2 m; the cell
+    fallback pins the hole's floor, which holds no ±9 cm foot along the heading, so the region fallback pins
+    the nearest steppable cell of the top instead: on the top's height, outside both holes, on a steppable
+    cell, and no farther from the MPC's foothold than the planner's 0.3 m reach."""
+    from types import SimpleNamespace
+
+    from perception.heightmap import foot_holding_regions
+    from srbd.stack import ControllerStack
+
+    pinned, maps = {}, {}
+    for kind in ("cell", "region"):
+        stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
+                                            foothold_height_at_target=True, foothold_fallback=kind))
+        planner = stack.perception.planner
+        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+        hm = pmap.height_map
+        X, Y = hm.centers()
+        holes = (((X > 0.20) & (X < 0.44)) | ((X > 0.74) & (X < 0.98))) & (np.abs(Y) < 0.25)
+        maps[kind] = planner._publish(np.where(holes, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+        target = np.array([0.40, 0.0, 0.0])
+
+        def replan(footholds=None, regions=None, kind=kind):
+            pinned[kind] = np.array(footholds)[0]
+            return SimpleNamespace(ok=True)
+
+        stack._perceive_foothold(replan, "left", np.array([0.3, 0.2, 0.0]),
+                                 SimpleNamespace(swing_target=target, cost=1.0), 0.0)
+    assert pinned["cell"][2] == pytest.approx(-0.05, abs=1e-3) and 0.20 < pinned["cell"][0] < 0.44
+    region = pinned["region"]
+    pmap = maps["region"]
+    assert region[2] == pytest.approx(0.0, abs=1e-3) and 0.44 < region[0] < 0.74  # the gap
+    assert not (0.20 < region[0] < 0.44 or 0.74 < region[0] < 0.98)
+    assert bool(planner.is_steppable(region[None, :2])[0])
+    assert np.hypot(*(region[:2] - target[:2])) <= 0.3 + 1e-9
+    # the floor cells are steppable but lie in no region that holds the foot: the reason it is skipped
+    iy, ix, _ = pmap.height_map.cell_index(pinned["cell"][None, :2])
+    held = foot_holding_regions(pmap.steppable, 0.09, 0.03, 0.0, pmap.height_map.cell_size)
+    assert pmap.steppable[iy[0], ix[0]] and not held[iy[0], ix[0]]
+    with pytest.raises(ValueError, match="foothold_region_footprint"):
+        StackConfig(foothold_region_footprint=0.0)
+
+
 def test_swing_target_from_map_aims_a_foothold_inside_a_hole_at_the_holes_floor():
     """``swing_target_from_map``: a followed plan's foothold inside a 5 cm deep hole at the top's height (the
     MPC's own foothold after a failed pinned re-plan) is aimed at the map's floor; one on the top, or within
