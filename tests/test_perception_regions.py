@@ -114,22 +114,29 @@ def test_safe_region_moves_to_the_nearest_safe_cell():
     assert safe_region(pmap, want, np.zeros_like(mask)) is None
 
 
-def _brute_fit(mask, half_length, half_width, headings):
-    """Cells of ``mask`` under some foot rectangle (rasterized as :func:`foot_kernel_cells`) that lies
-    wholly in ``mask`` and on the grid, at one of the headings, by enumerating every placement."""
+def _placements(mask, half_length, half_width, yaw):
+    """Every placement of the foot rectangle (rasterized as :func:`foot_kernel_cells`) at heading ``yaw``
+    that lies wholly in ``mask`` and on the grid, by enumeration: ``(iy, ix)`` of its centre cell and the
+    ``(cy, cx)`` index arrays of the cells it covers."""
     ny, nx = mask.shape
+    kernel = foot_kernel_cells(half_length, half_width, yaw, CELL).astype(bool)
+    r = kernel.shape[0] // 2
+    dy, dx = np.nonzero(kernel)
+    dy, dx = dy - r, dx - r
+    for iy in range(ny):
+        for ix in range(nx):
+            cy, cx = iy + dy, ix + dx
+            if cy.min() >= 0 and cx.min() >= 0 and cy.max() < ny and cx.max() < nx and mask[cy, cx].all():
+                yield iy, ix, cy, cx
+
+
+def _brute_fit(mask, half_length, half_width, headings):
+    """Cells of ``mask`` under some foot rectangle that lies wholly in ``mask`` and on the grid, at one of
+    the headings ``k pi / headings``, by enumerating every placement (:func:`_placements`)."""
     out = np.zeros_like(mask)
     for k in range(headings):
-        kernel = foot_kernel_cells(half_length, half_width, k * np.pi / headings, CELL).astype(bool)
-        r = kernel.shape[0] // 2
-        dy, dx = np.nonzero(kernel)
-        dy, dx = dy - r, dx - r
-        for iy in range(ny):
-            for ix in range(nx):
-                cy, cx = iy + dy, ix + dx
-                if (cy.min() >= 0 and cx.min() >= 0 and cy.max() < ny and cx.max() < nx
-                        and mask[cy, cx].all()):
-                    out[cy, cx] = True
+        for _, _, cy, cx in _placements(mask, half_length, half_width, k * np.pi / headings):
+            out[cy, cx] = True
     return out & mask
 
 
@@ -160,17 +167,7 @@ def test_foot_holding_regions_against_labelled_regions_and_every_placement(seed)
 
     def brute(mask, half_length, yaw):
         labels, _ = ndimage.label(mask, structure=np.ones((3, 3)))
-        kernel = foot_kernel_cells(half_length, 0.03, yaw, CELL).astype(bool)
-        r = kernel.shape[0] // 2
-        dy, dx = (d - r for d in np.nonzero(kernel))
-        ny, nx = mask.shape
-        keep = set()
-        for iy in range(ny):
-            for ix in range(nx):
-                cy, cx = iy + dy, ix + dx
-                if (cy.min() >= 0 and cx.min() >= 0 and cy.max() < ny and cx.max() < nx
-                        and mask[cy, cx].all()):
-                    keep.add(int(labels[iy, ix]))
+        keep = {int(labels[iy, ix]) for iy, ix, _, _ in _placements(mask, half_length, 0.03, yaw)}
         return np.isin(labels, sorted(keep)) & mask
 
     rng = np.random.default_rng(seed)
