@@ -844,6 +844,37 @@ def test_fallback_footprint_finds_the_strip_between_holes_where_the_cell_fallbac
         StackConfig(foothold_fallback_footprint=-0.1)
 
 
+def _two_holes_pin(**config):
+    """The fallback scene of the level and region tests: two 5 cm deep holes 24 cm long (x 0.20-0.44 and
+    0.74-0.98 m), one behind the other with a 30 cm gap, |y| < 0.25 m, and a left foot aimed at (0.40, 0)
+    inside the first, where no margined whole foot fits within 0.2 m. Returns the foothold (3,) the
+    stack pins with ``StackConfig(perception=True, foothold_footprint=0.12, foothold_height_at_target=True,
+    **config)``, its stack and the published map."""
+    from types import SimpleNamespace
+
+    from srbd.stack import ControllerStack
+
+    stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
+                                        foothold_height_at_target=True, **config))
+    planner = stack.perception.planner
+    pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
+    hm = pmap.height_map
+    X, Y = hm.centers()
+    holes = (((X > 0.20) & (X < 0.44)) | ((X > 0.74) & (X < 0.98))) & (np.abs(Y) < 0.25)
+    pmap = planner._publish(np.where(holes, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
+    target = np.array([0.40, 0.0, 0.0])
+    assert len(stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.2)) == 0
+    pinned = []
+
+    def replan(footholds=None, regions=None):
+        pinned.append(np.array(footholds)[0])
+        return SimpleNamespace(ok=True)
+
+    stack._perceive_foothold(replan, "left", np.array([0.3, 0.2, 0.0]),
+                             SimpleNamespace(swing_target=target, cost=1.0), 0.0)
+    return pinned[-1], stack, pmap
+
+
 def test_level_fallback_pins_the_top_between_holes_where_the_foot_rests_on_toe_and_heel():
     """``foothold_fallback="level"``: two 5 cm deep holes 24 cm long, one behind the other with a 30 cm gap,
     wide across. A foot aimed into the first finds no margined whole foot within 0.2 m and no steppable
@@ -852,34 +883,14 @@ def test_level_fallback_pins_the_top_between_holes_where_the_foot_rests_on_toe_a
     heel) coming down meets the rim; ``"support"`` takes the top next to the rim, with the heel over the
     hole. The level fallback pins the gap, where the ground truth under toe and heel is the top; with a
     line of ±11 cm, which the 24 cm floor holds, it pins the floor."""
-    from types import SimpleNamespace
-
-    from srbd.stack import ControllerStack
-
     pinned, truth = {}, {}
+    target = np.array([0.40, 0.0, 0.0])  # _two_holes_pin's
     cases = (("cell", 0.0, 0.14), ("cell", 0.09, 0.14), ("support", 0.0, 0.14), ("level", 0.0, 0.14),
              ("level", 0.0, 0.11))
     for kind, line, level_line in cases:
-        stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
-                                            foothold_height_at_target=True, foothold_fallback=kind,
-                                            foothold_fallback_footprint=line,
-                                            foothold_level_footprint=level_line))
-        planner = stack.perception.planner
-        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
-        hm = pmap.height_map
-        X, Y = hm.centers()
-        holes = (((X > 0.20) & (X < 0.44)) | ((X > 0.74) & (X < 0.98))) & (np.abs(Y) < 0.25)
-        planner._publish(np.where(holes, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
-        target = np.array([0.40, 0.0, 0.0])
-        assert len(stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.2)) == 0
         key = (kind, line, level_line)
-
-        def replan(footholds=None, regions=None, key=key):
-            pinned[key] = np.array(footholds)[0]
-            return SimpleNamespace(ok=True)
-
-        stack._perceive_foothold(replan, "left", np.array([0.3, 0.2, 0.0]),
-                                 SimpleNamespace(swing_target=target, cost=1.0), 0.0)
+        pinned[key], _, _ = _two_holes_pin(foothold_fallback=kind, foothold_fallback_footprint=line,
+                                           foothold_level_footprint=level_line)
         toe_heel = pinned[key][0] + np.array([-0.09, 0.09])
         in_hole = ((toe_heel > 0.20) & (toe_heel < 0.44)) | ((toe_heel > 0.74) & (toe_heel < 0.98))
         truth[key] = np.where(in_hole, -0.05, 0.0)  # the ground under toe and heel
@@ -902,38 +913,19 @@ def test_region_fallback_takes_the_top_by_the_rim_where_the_cell_fallback_takes_
     fallback pins the hole's floor, which holds no ±9 cm foot along the heading, so the region fallback pins
     the nearest steppable cell of the top instead: on the top's height, outside both holes, on a steppable
     cell, and no farther from the MPC's foothold than the planner's 0.3 m reach."""
-    from types import SimpleNamespace
-
     from perception.heightmap import foot_holding_regions
-    from srbd.stack import ControllerStack
 
-    pinned, maps = {}, {}
-    for kind in ("cell", "region"):
-        stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
-                                            foothold_height_at_target=True, foothold_fallback=kind))
-        planner = stack.perception.planner
-        pmap = planner.assume_flat((0.5, 0.0), 0.0, radius=2.0)
-        hm = pmap.height_map
-        X, Y = hm.centers()
-        holes = (((X > 0.20) & (X < 0.44)) | ((X > 0.74) & (X < 0.98))) & (np.abs(Y) < 0.25)
-        maps[kind] = planner._publish(np.where(holes, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
-        target = np.array([0.40, 0.0, 0.0])
-
-        def replan(footholds=None, regions=None, kind=kind):
-            pinned[kind] = np.array(footholds)[0]
-            return SimpleNamespace(ok=True)
-
-        stack._perceive_foothold(replan, "left", np.array([0.3, 0.2, 0.0]),
-                                 SimpleNamespace(swing_target=target, cost=1.0), 0.0)
-    assert pinned["cell"][2] == pytest.approx(-0.05, abs=1e-3) and 0.20 < pinned["cell"][0] < 0.44
-    region = pinned["region"]
-    pmap = maps["region"]
+    target = np.array([0.40, 0.0, 0.0])  # _two_holes_pin's
+    cell, _, _ = _two_holes_pin(foothold_fallback="cell")
+    region, stack, pmap = _two_holes_pin(foothold_fallback="region")
+    planner = stack.perception.planner
+    assert cell[2] == pytest.approx(-0.05, abs=1e-3) and 0.20 < cell[0] < 0.44
     assert region[2] == pytest.approx(0.0, abs=1e-3) and 0.44 < region[0] < 0.74  # the gap
     assert not (0.20 < region[0] < 0.44 or 0.74 < region[0] < 0.98)
     assert bool(planner.is_steppable(region[None, :2])[0])
     assert np.hypot(*(region[:2] - target[:2])) <= 0.3 + 1e-9
     # the floor cells are steppable but lie in no region that holds the foot: the reason it is skipped
-    iy, ix, _ = pmap.height_map.cell_index(pinned["cell"][None, :2])
+    iy, ix, _ = pmap.height_map.cell_index(cell[None, :2])
     held = foot_holding_regions(pmap.steppable, 0.09, 0.03, 0.0, pmap.height_map.cell_size)
     assert pmap.steppable[iy[0], ix[0]] and not held[iy[0], ix[0]]
     with pytest.raises(ValueError, match="foothold_region_footprint"):
