@@ -518,6 +518,36 @@ def test_footstep_plan_pins_or_boxes_the_planned_footholds():
         StackConfig(footstep_region=-0.1)
 
 
+@pytest.mark.parametrize("retries, feasible_at", [(0, 1), (2, 1), (2, 5)])
+def test_foothold_retries_pin_the_next_candidates_while_the_re_plan_is_infeasible(retries, feasible_at):
+    """``foothold_retries``: a right foot aimed into a hole is pinned to the ranked whole-foot candidates in
+    turn while the re-plan is infeasible, each more than 5 cm from those tried (brute force over the ranked
+    list), at most 1 + ``foothold_retries`` of them, stopping at the first feasible one."""
+    from types import SimpleNamespace
+
+    from srbd.stack import ControllerStack
+
+    stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
+                                        foothold_search_radius=0.4, foothold_retries=retries))
+    _publish_hole(stack.perception.planner, -0.1)
+    stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
+    pinned = []
+
+    def replan(footholds=None, regions=None):  # the feasible_at-th pin is the first feasible one
+        pinned.append(np.array(footholds)[0])
+        return SimpleNamespace(ok=len(pinned) >= feasible_at)
+
+    stack._perceive_foothold(replan, "left", stance, SimpleNamespace(swing_target=target), 0.0)
+    expected = []
+    for c in stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4):
+        if all(np.linalg.norm(c[:2] - e[:2]) > 0.05 for e in expected):
+            expected.append(c)
+    n = min(1 + retries, feasible_at)
+    assert len(pinned) == n and len(expected) > n
+    np.testing.assert_allclose(np.array(pinned), np.array(expected[:n]))
+    assert all(np.linalg.norm(a[:2] - b[:2]) > 0.05 for i, a in enumerate(pinned) for b in pinned[:i])
+
+
 @pytest.mark.parametrize("inward, outward", [(1.0, 1.0), (3.0, 1.0), (3.0, 3.0)])
 def test_lateral_weights_move_the_foot_out_of_a_hole_inward_outward_or_along(inward, outward):
     """``foothold_inward_weight`` and ``foothold_outward_weight``: a right foot aimed into a hole beside the
