@@ -117,12 +117,22 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch
 # foothold_inward_weight=1,foothold_outward_weight=1 to reproduce the earlier defaults). Fresh seeds
 # 370-377: neither fell nor left in either arm; with it every foothold on a steppable cell (2 of 456 off
 # without). Steps and stairs: touchdown for touchdown the same.
+# When no whole foot fits within the search radius, the fallback takes the nearest steppable cell of a
+# steppable region that holds a whole foot somewhere (foothold_fallback="region", not the nearest cell): a
+# hole's floor too small for the foot is never pinned, so the foot goes to the top by the rim instead of
+# being aimed at a floor it cannot reach (the start of most footholds off the cells). On fresh potholes
+# seeds 570-649, judged by a rule set before the runs (off steppable cells at most half, no more runs that
+# fell or left): 12 of 4,518 footholds off steppable cells against 25 of 4,459, 4 of 80 runs fell or left
+# the walkway against 6 (thirty-sixth session, the Zen 5 machine type; paired 0 against 2, McNemar p =
+# 0.50, not established); over 272 paired seeds 7 against 10 and 35 off against 82. Steps and stairs:
+# touchdown for touchdown the same (it never fires there). Add foothold_fallback=cell to reproduce the
+# earlier defaults.
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
                 "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1,"
                 "perception_map_extent=2.4;2.0,perception_map_offset=0.4;0,lane_lookahead=1.5,w_force=0.01,"
                 "osc_friction=0.9,mpc__fz_min=100,swing_target_from_map=true,"
-                "foothold_inward_weight=2,foothold_outward_weight=2")
+                "foothold_inward_weight=2,foothold_outward_weight=2,foothold_fallback=region")
 # Lanes judged on the terrain's hazard cells (not on ~steppable, whose eroded map edge made the outer lanes
 # look blocked), 12 cm clear (the old 6 cm plus the 6 cm foot disc ~steppable included), switching only for a
 # lane 0.2 m clearer (a step edge crosses every lane): the principled variant. Over potholes seeds 0-19 it

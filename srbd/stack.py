@@ -131,9 +131,9 @@ class StackConfig:
     ``"region"``: the nearest steppable centre cell in a steppable region that holds a whole foot
     (``foothold_region_footprint`` m either way along the heading, ±3 cm across) somewhere,
     ``perception.heightmap.foot_holding_regions``: the nearest cell, except that a hole's floor too small
-    for the foot is never taken, so the foot goes to the top by the rim, where it lands anyway; measured
-    on 192 potholes seeds: 23 footholds off steppable cells against 57, 3 runs fell or left the walkway
-    against 4; off until fresh seeds confirm it, ``docs/potholes.md``),
+    for the foot is never taken, so the foot goes to the top by the rim, where it lands anyway;
+    ``WALK_TERRAIN`` sets it: on fresh potholes seeds 570-649 12 footholds off steppable cells against 25,
+    4 runs fell or left the walkway against 6, ``docs/potholes.md``),
     ``foothold_region_footprint`` (m, > 0: that half-length, the foot's toe-heel 0.09 m),
     ``foothold_level_footprint`` (m, > 0: that half-length; 0.14 = the foot's toe-heel half-length 0.09 m
     and 5 cm for the swing's descent: a 25 cm hole's floor holds a line of ±11 cm, but a foot coming down

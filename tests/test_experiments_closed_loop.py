@@ -45,7 +45,8 @@ def test_walk_stack_option_that_the_terrain_options_would_replace_is_refused():
     base = WALK_STACK + "," + WALK_RESIDUALS
     for extra in ("foothold_fallback_radius=0.3", "swing_target_from_map=true", "mpc__fz_min=100.0"):
         walk.Config(terrain="potholes", terrain_adapt=True, stack=base + "," + extra)
-    for extra in ("swing_target_from_map=false", "mpc__fz_min=0", "lane_offsets=0;0.2;-0.2"):
+    for extra in ("swing_target_from_map=false", "mpc__fz_min=0", "lane_offsets=0;0.2;-0.2",
+                  "foothold_fallback=cell"):
         with pytest.raises(ValueError, match=extra.split("=")[0]):
             walk.Config(terrain="potholes", terrain_adapt=True, stack=base + "," + extra)
     walk.Config(terrain="potholes", terrain_adapt=False, stack=base + "," + WALK_TERRAIN + ",mpc__fz_min=0")
