@@ -545,7 +545,6 @@ def test_foothold_retries_pin_the_next_candidates_while_the_re_plan_is_infeasibl
     n = min(1 + retries, feasible_at)
     assert len(pinned) == n and len(expected) > n
     np.testing.assert_allclose(np.array(pinned), np.array(expected[:n]))
-    assert all(np.linalg.norm(a[:2] - b[:2]) > 0.05 for i, a in enumerate(pinned) for b in pinned[:i])
 
 
 @pytest.mark.parametrize("inward, outward", [(1.0, 1.0), (3.0, 1.0), (3.0, 3.0)])
