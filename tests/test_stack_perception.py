@@ -23,6 +23,20 @@ def _publish_hole(planner, hole_y: float):
     return planner._publish(np.where(hole, -0.05, 0.0), hm.counts, hm.origin, pmap.reach), X, Y, hole
 
 
+def _recording_replan(feasible_from: int = 1):
+    """A stand-in for the stack's one-solve ``replan``: it records each pinned foothold (3,) in the list it
+    returns with it, and the ``feasible_from``-th pin and every later one are feasible."""
+    from types import SimpleNamespace
+
+    pinned = []
+
+    def replan(footholds=None, regions=None):
+        pinned.append(np.array(footholds)[0])
+        return SimpleNamespace(ok=len(pinned) >= feasible_from)
+
+    return replan, pinned
+
+
 @pytest.fixture(scope="module")
 def sim():
     from sim import CassieSim
@@ -531,12 +545,7 @@ def test_foothold_retries_pin_the_next_candidates_while_the_re_plan_is_infeasibl
                                         foothold_search_radius=0.4, foothold_retries=retries))
     _publish_hole(stack.perception.planner, -0.1)
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
-    pinned = []
-
-    def replan(footholds=None, regions=None):  # the feasible_at-th pin is the first feasible one
-        pinned.append(np.array(footholds)[0])
-        return SimpleNamespace(ok=len(pinned) >= feasible_at)
-
+    replan, pinned = _recording_replan(feasible_at)
     stack._perceive_foothold(replan, "left", stance, SimpleNamespace(swing_target=target), 0.0)
     expected = []
     for c in stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4):
@@ -563,12 +572,7 @@ def test_lateral_weights_move_the_foot_out_of_a_hole_inward_outward_or_along(inw
     planner = stack.perception.planner
     _publish_hole(planner, -0.1)  # x from 0.475 to 0.725, y from -0.225 to 0.025
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
-    pinned = []
-
-    def replan(footholds=None, regions=None):
-        pinned.append(np.array(footholds)[0])
-        return SimpleNamespace(ok=True)
-
+    replan, pinned = _recording_replan()
     stack._perceive_foothold(replan, "left", stance, SimpleNamespace(swing_target=target), 0.0)
     (fh,) = pinned
     cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
@@ -893,12 +897,7 @@ def _two_holes_pin(**config):
     pmap = planner._publish(np.where(holes, -0.05, 0.0), hm.counts, hm.origin, pmap.reach)
     target = np.array([0.40, 0.0, 0.0])
     assert len(stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.2)) == 0
-    pinned = []
-
-    def replan(footholds=None, regions=None):
-        pinned.append(np.array(footholds)[0])
-        return SimpleNamespace(ok=True)
-
+    replan, pinned = _recording_replan()
     stack._perceive_foothold(replan, "left", np.array([0.3, 0.2, 0.0]),
                              SimpleNamespace(swing_target=target, cost=1.0), 0.0)
     return pinned[-1], stack, pmap
