@@ -190,7 +190,7 @@ class SrbdMpc:
     def _fill(self, x0: np.ndarray, plan: GaitPlan, stance_foot: Any, velocity: Any, residuals: Any,
               ground_height: float | Callable | None, reference_xy: Any = None,
               footholds: Any = None, previous_ground: float | None = None,
-              foothold_regions: Any = None) -> dict[str, Any]:
+              foothold_regions: Any = None, foothold_y_bounds: Any = None) -> dict[str, Any]:
         prm = self.qp.params
         T, K, M = self.T, self.K, self.M
         s0 = plan.stances[0]
@@ -235,6 +235,12 @@ class SrbdMpc:
             if np.any(given[ok, 0] > given[ok, 1]):
                 raise ValueError(f"foothold_regions need lo <= hi, got {given.tolist()}")
             regions[: given.shape[0]] = given
+        y_bounds = None
+        if foothold_y_bounds is not None:
+            y_bounds = np.asarray(foothold_y_bounds, dtype=float).reshape(-1)
+            if y_bounds.shape != (2,) or not np.all(np.isfinite(y_bounds)) or y_bounds[0] > y_bounds[1]:
+                raise ValueError(f"foothold_y_bounds must be finite (lo, hi) with lo <= hi, "
+                                 f"got {np.asarray(foothold_y_bounds).tolist()}")
         for i in range(1, M):
             s = plan.stances[i]
             t_td = float(plan.mode_start[i])
@@ -255,6 +261,9 @@ class SrbdMpc:
             else:
                 prm["fbox_lo"][i - 1] = xy - self.config.free_region
                 prm["fbox_hi"][i - 1] = xy + self.config.free_region
+                if y_bounds is not None:  # a box beyond the bounds shrinks to their nearer edge
+                    prm["fbox_lo"][i - 1, 1] = np.clip(prm["fbox_lo"][i - 1, 1], *y_bounds)
+                    prm["fbox_hi"][i - 1, 1] = np.clip(prm["fbox_hi"][i - 1, 1], *y_bounds)
             if np.isfinite(target[2]):
                 grounds[i] = target[2]
             else:
@@ -303,6 +312,7 @@ class SrbdMpc:
         footholds: Any = None,
         previous_ground: float | None = None,
         foothold_regions: Any = None,
+        foothold_y_bounds: Any = None,
     ) -> MpcSolution:
         """Plan from ``x0`` (12) at ``phase`` (s since the ``stance`` foot touched down).
 
@@ -321,7 +331,9 @@ class SrbdMpc:
         the next n footholds (NaN rows free; e.g. a convex piece of perception's safe terrain): instead of
         being pinned, such a foothold is free inside its box (pulled towards its nominal position by
         ``foothold_weight``), on the ground ``footholds[i, 2]`` if given, else ``ground_height`` at the
-        box's centre; a row given in both takes the box.
+        box's centre; a row given in both takes the box; ``foothold_y_bounds``: (lo, hi) world y (m)
+        for the free footholds (neither pinned nor boxed; e.g. a walkway's corridor): their box's y range
+        is cut to it.
         Shape errors raise ValueError; numerical trouble never raises (see ``MpcSolution.status``).
         """
         start = time.perf_counter()
@@ -343,7 +355,7 @@ class SrbdMpc:
         if previous_ground is not None and not np.isfinite(previous_ground):
             return self._fallback(plan, x0, "invalid_input", start, stance_foot=stance_foot)
         info = self._fill(x0, plan, stance_foot, velocity, residuals, ground_height, reference_xy, footholds,
-                          previous_ground, foothold_regions)
+                          previous_ground, foothold_regions, foothold_y_bounds)
         if not (np.all(np.isfinite(self.qp.params["ground"])) and np.all(np.isfinite(self.qp.params["r0"]))):
             return self._fallback(plan, x0, "invalid_input", start, stance_foot=stance_foot)
         self.qp.refresh()

@@ -501,6 +501,36 @@ def test_foothold_region(model, params):
         mpc.solve(x0, foothold_regions=box[::-1][None])
 
 
+def test_foothold_y_bounds(model, params):
+    """The free footholds keep to ``foothold_y_bounds``: bounds round the free plan change nothing; bounds
+    that exclude the next foothold's free y put it on the near bound at a higher cost, and pinning the
+    footholds there (a second problem, the bounds off) gives the same plan; a pinned foothold is not bounded;
+    bad bounds raise."""
+    mpc = SrbdMpc(model, MpcConfig(n_modes=3))
+    x0, _, _ = model.nominal("left")
+    free = mpc.solve(x0, velocity=(0.3, 0.0))
+    ys = free.footholds[1:, 1]
+    loose = mpc.solve(x0, velocity=(0.3, 0.0), foothold_y_bounds=(ys.min() - 0.05, ys.max() + 0.05))
+    np.testing.assert_allclose(loose.footholds, free.footholds, atol=1e-4)
+    # the next foothold (the right foot, at negative y) kept 6 cm nearer the centre line than it wants
+    lo = free.footholds[1, 1] + 0.06
+    bounded = mpc.solve(x0, velocity=(0.3, 0.0), foothold_y_bounds=(lo, 1.0))
+    assert bounded.ok and bounded.objective > free.objective
+    assert np.all(bounded.footholds[1:, 1] >= lo - 1e-7) and np.all(bounded.footholds[1:, 1] <= 1.0 + 1e-7)
+    assert bounded.footholds[1, 1] == pytest.approx(lo, abs=1e-5)
+    pinned = SrbdMpc(model, MpcConfig(n_modes=3, foothold_tolerance=1e-6)).solve(
+        x0, velocity=(0.3, 0.0), footholds=bounded.footholds[1:])
+    np.testing.assert_allclose(pinned.u, bounded.u, atol=1e-2 * params.mass * 9.81)
+    # a pin outside the bounds is where it is pinned (perception's choice; the bounds are for free ones)
+    pin = free.footholds[1]
+    kept = mpc.solve(x0, velocity=(0.3, 0.0), footholds=[pin], foothold_y_bounds=(lo, 1.0))
+    assert kept.ok and abs(kept.footholds[1, 1] - pin[1]) <= mpc.config.foothold_tolerance + 1e-7
+    assert np.all(kept.footholds[2:, 1] >= lo - 1e-7)
+    for bad in ((0.2, -0.2), (np.nan, 1.0), (0.0, 1.0, 2.0)):
+        with pytest.raises(ValueError, match="foothold_y_bounds"):
+            mpc.solve(x0, foothold_y_bounds=bad)
+
+
 def test_full_cost_is_the_transcribed_cost(model):
     """``MpcSolution.cost`` = the cost recomputed in numpy from the plan (states, inputs, footholds) against
     the reference, weights and nominal footholds; unlike ``objective`` it does not depend on which constant
