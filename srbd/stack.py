@@ -135,6 +135,11 @@ class StackConfig:
     ``WALK_TERRAIN`` sets it: on fresh potholes seeds 570-649 12 footholds off steppable cells against 25,
     4 runs fell or left the walkway against 6, ``docs/potholes.md``),
     ``foothold_region_footprint`` (m, > 0: that half-length, the foot's toe-heel 0.09 m),
+    ``foothold_corridor`` (m, >= 0; 0 = off): foot centres stay within this of the reference path's centre
+    line (its y before the lane offset): the MPC's free footholds are bounded in y to it (a linear bound in
+    the QP, so the plan itself steps inside; not the pinned ones) and perception's candidates and fallback
+    outside it are dropped (the walkway as the route's corridor: a stagger round a hole otherwise ends
+    on the lower ground beside a potholes walkway, which the map rightly calls steppable),
     ``foothold_level_footprint`` (m, > 0: that half-length; 0.14 = the foot's toe-heel half-length 0.09 m
     and 5 cm for the swing's descent: a 25 cm hole's floor holds a line of ±11 cm, but a foot coming down
     into it meets the rim), ``foothold_min_width`` (m,
@@ -213,6 +218,10 @@ class StackConfig:
     of |path y − CoM y| beyond this, so the CoM's ordinary lag behind a lane change is left to the carrot
     and only a robot thrown off its path (a stagger round a hole that ends beside the walkway) is brought
     back,
+    ``lane_velocity_gate`` (with ``lane_offsets``; off): the lane change's sideways speed enters the MPC's
+    lateral velocity reference only while the measured CoM has not yet passed the lane it changes to (a CoM
+    already past it, after a stagger round a hole, was driven further out by the feed-forward: 0.2 m/s
+    outward against a position error clipped to ``lateral_error_limit``),
     ``lane_change_slowdown`` (with ``lane_offsets``; 1 = off): while the lane reference moves sideways the
     reference path moves forward at this fraction of ``speed`` (its x is the integral of that, the MPC's
     forward velocity reference the same): at 0.5 m/s and ``lane_rate`` 0.2 m/s a change of 0.45 m otherwise
@@ -317,6 +326,7 @@ class StackConfig:
     foothold_stride_reach: float = 0.35
     foothold_level_footprint: float = 0.14
     foothold_region_footprint: float = 0.09
+    foothold_corridor: float = 0.0
     foothold_min_width: float = 0.0
     foothold_inward_weight: float = 1.0
     foothold_outward_weight: float = 1.0
@@ -350,6 +360,7 @@ class StackConfig:
     lateral_return_speed: float = 0.0
     lateral_return_deadband: float = 0.0
     lane_change_slowdown: float = 1.0
+    lane_velocity_gate: bool = False
     lane_sweep: bool = False
     lane_line_tiebreak: bool = False
     lane_depth_tiebreak: bool = False
@@ -440,6 +451,8 @@ class StackConfig:
                              f"got {self.foothold_fallback!r}")
         if not (np.isfinite(self.foothold_level_footprint) and self.foothold_level_footprint > 0):
             raise ValueError(f"foothold_level_footprint must be > 0 m, got {self.foothold_level_footprint}")
+        if not (np.isfinite(self.foothold_corridor) and self.foothold_corridor >= 0):
+            raise ValueError(f"foothold_corridor must be >= 0 m, got {self.foothold_corridor}")
         if not (np.isfinite(self.foothold_region_footprint) and self.foothold_region_footprint > 0):
             raise ValueError(f"foothold_region_footprint must be > 0 m, got {self.foothold_region_footprint}")
         if not (np.isfinite(self.foothold_stride_reach) and self.foothold_stride_reach > 0):
@@ -1035,14 +1048,15 @@ class MpcModule:
 
     def update(self, t: float, x, stance: str, phase: float, stance_foot, reference_xy, residuals,
                ground_height, footholds, previous_ground=None, foothold_regions=None, velocity=None,
-               soft_box: bool = False):
+               soft_box: bool = False, foothold_y_bounds=None):
         """One solve (straight away on the soft-box QP with ``soft_box``, if there is one), kept as the plan
         followed."""
         if velocity is None:
             velocity = (self.config.speed, self.config.lateral_speed)
         args = dict(phase=phase, stance=stance, stance_foot=stance_foot, velocity=velocity,
                     residuals=residuals, ground_height=ground_height, reference_xy=reference_xy,
-                    footholds=footholds, previous_ground=previous_ground, foothold_regions=foothold_regions)
+                    footholds=footholds, previous_ground=previous_ground, foothold_regions=foothold_regions,
+                    foothold_y_bounds=foothold_y_bounds)
         if soft_box and self.soft_mpc is not None:
             sol = self.soft_mpc.solve(x, **args)
             self.soft_solves += 1
@@ -1150,6 +1164,8 @@ class ControllerStack:
         self.fallback_stances = 0  # swings in which no whole foot fitted within foothold_search_radius
         self._fallback_swing = None  # the lift-off time of the last such swing
         self.capture_reorders = 0  # checks in which foothold_capture put another candidate first
+        self.corridor_solves = 0  # MPC steps whose free plan stepped beyond foothold_corridor, solved in it
+        self.corridor_infeasible = 0  # of those, the steps with no plan inside it (the free one followed)
         self._height_corrected_swing = -np.inf  # the lift-off time of the last such swing
         self._map_height_key = None  # (plan, perception updates, the map's height at its swing target)
         self.gated_pins = 0  # pinned re-plans foothold_cost_gate found too costly
@@ -1190,6 +1206,16 @@ class ControllerStack:
         if limit is not None:
             ref[1] = float(np.clip(ref[1], x[1] - limit, x[1] + limit))
         return ref
+
+    def lane_feedforward(self, t: float, x) -> float:
+        """The lane change's sideways velocity (m/s) for the MPC's reference: ``lane_velocity``, or with
+        ``lane_velocity_gate`` 0 once the measured CoM y (``x[1]``) has reached or passed the lane changed to
+        (the path's y plus ``lane_target``)."""
+        v = self.lane_velocity
+        if not self.config.lane_velocity_gate or v == 0.0 or self.home is None:
+            return v
+        ahead = self._path_y(t) + self.lane_target - float(x[1])  # towards the lane, m
+        return v if np.sign(v) * ahead > 0 else 0.0
 
     def _return_velocity(self, t: float, x) -> float:
         """Sideways velocity (m/s) added to the MPC's reference towards the reference path:
@@ -1324,6 +1350,15 @@ class ControllerStack:
             cells = ahead & self._lane_band(X, Y, com_xy, base_y, d, forward, 0.5 * hm.cell_size)
             out.append(float(depth[cells].max()) if cells.any() else 0.0)
         return out
+
+    def corridor_y(self, t: float) -> tuple[float, float] | None:
+        """The (lo, hi) world y (m) the foot centres keep to at ``t`` (``foothold_corridor`` about the
+        reference path's centre line), or None when it is off or before the reset."""
+        half = self.config.foothold_corridor
+        if half <= 0 or self.home is None:
+            return None
+        centre = self._path_y(t)
+        return centre - half, centre + half
 
     def _path_y(self, t: float) -> float:
         """The reference path's y (m) at ``t``, before its lane offset."""
@@ -1537,21 +1572,36 @@ class ControllerStack:
                 ground = self.perception.height_fn(float(stance_foot[2]))
             reference = self._mpc_reference(t, obs.x)
             velocity = (self.forward_speed(),
-                        cfg.lateral_speed + self.lane_velocity + self._return_velocity(t, obs.x))
+                        cfg.lateral_speed + self.lane_feedforward(t, obs.x) + self._return_velocity(t, obs.x))
+            corridor = self.corridor_y(t)
+            y_bounds = None  # the corridor binds only once the free plan steps beyond it (see below)
 
             def replan(footholds=None, regions=None, soft_box=False):
                 """One MPC solve of this step, with the given foothold pins or boxes (``soft_box``: with
                 the soft reach box of ``pin_reach_slack``)."""
                 return self.mpc.update(t, obs.x, mode, phase, stance_foot, reference, residuals, ground,
                                        footholds, self._liftoff_ground, foothold_regions=regions,
-                                       velocity=velocity, soft_box=soft_box)
+                                       velocity=velocity, soft_box=soft_box, foothold_y_bounds=y_bounds)
 
             sol = replan()
+            if corridor is not None and sol.ok and np.any(np.abs(sol.footholds[1:, 1] - np.mean(corridor))
+                                                          > 0.5 * (corridor[1] - corridor[0]) + 1e-6):
+                # bounded only when it binds: an inactive bound still moves an interior-point solution
+                # (by ~1e-4 m), and the run would part from the one without the corridor at once
+                y_bounds = corridor
+                self.corridor_solves += 1
+                bounded = replan()
+                if bounded.ok:
+                    sol = bounded
+                else:  # no plan keeps to it (the CoM beyond its edge): the free plan, followed again
+                    y_bounds = None
+                    self.corridor_infeasible += 1
+                    sol = replan()
             if self.perception.enabled and sol.ok:
                 if cfg.footstep_plan:
                     self._plan_footsteps(replan, mode, stance_foot, sol, yaw)
                 else:
-                    self._perceive_foothold(replan, mode, stance_foot, sol, yaw, x=obs.x)
+                    self._perceive_foothold(replan, mode, stance_foot, sol, yaw, x=obs.x, y_bounds=corridor)
             self.mpc.solved_now = True
             if cfg.step_timing_advance > 0:
                 self._advance_touchdown(t, self.mpc.solution)
@@ -1696,7 +1746,7 @@ class ControllerStack:
                 self._height_corrected_swing = start
         return target
 
-    def _perceive_foothold(self, replan, mode, stance_foot, sol, yaw, x=None) -> None:
+    def _perceive_foothold(self, replan, mode, stance_foot, sol, yaw, x=None, y_bounds=None) -> None:
         """The MPC's own next foothold checked against the map: on a not-steppable cell (or, with
         ``foothold_footprint``, a foot not wholly on level steppable cells) re-plan with it moved to the
         nearest safe one, pinned; on a steppable cell the map only gave its height (at the nominal foothold,
@@ -1704,10 +1754,16 @@ class ControllerStack:
         pinned re-plan tries the next candidates (``foothold_min_width`` keeps them on the swing foot's side
         of the stance foot); with ``foothold_cost_gate`` a feasible one costing more than the gate times the
         free plan ``sol`` tries the next candidates. ``replan(footholds, regions)`` is one MPC solve of this
-        step. ``x`` (12,): the measured state, for ``foothold_capture``."""
+        step. ``x`` (12,): the measured state, for ``foothold_capture``; ``y_bounds`` (lo, hi) m: the
+        corridor (:meth:`corridor_y`) the candidates keep to (None: any y)."""
         cfg = self.config
         perception = self.perception
         target = np.asarray(sol.swing_target, float)
+
+        def in_corridor(c):  # c (n, 3): the candidates whose centres keep to foothold_corridor
+            if y_bounds is None or len(c) == 0:
+                return c
+            return c[(c[:, 1] >= y_bounds[0] - 1e-9) & (c[:, 1] <= y_bounds[1] + 1e-9)]
 
         def own_foothold_safe(safe) -> bool:  # safe (3,): the map's foothold for the MPC's target
             return np.linalg.norm(safe[:2] - target[:2]) <= 1e-6 and not (
@@ -1746,18 +1802,18 @@ class ControllerStack:
                 return
         if cfg.foothold_footprint > 0:
             perception.queries += 1
-            cands = perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
-                                                    radius=cfg.foothold_search_radius)
+            cands = in_corridor(perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
+                                                                radius=cfg.foothold_search_radius))
             if len(cands) == 0 and self._fallback_swing != self.gait.fsm.swing_start:
                 self._fallback_swing = self.gait.fsm.swing_start
                 self.fallback_stances += 1
             if len(cands) == 0 and cfg.foothold_fallback_radius > cfg.foothold_search_radius:
-                cands = perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
-                                                        radius=cfg.foothold_fallback_radius)
+                cands = in_corridor(perception.footprint_candidates(target[:2], yaw, cfg.foothold_footprint,
+                                                                    radius=cfg.foothold_fallback_radius))
             if len(cands) == 0 and cfg.foothold_fallback_footprint > 0:
-                cands = perception.footprint_candidates(
+                cands = in_corridor(perception.footprint_candidates(
                     target[:2], yaw, cfg.foothold_fallback_footprint,
-                    radius=max(cfg.foothold_search_radius, cfg.foothold_fallback_radius), half_width=0.0)
+                    radius=max(cfg.foothold_search_radius, cfg.foothold_fallback_radius), half_width=0.0))
             # across the heading, towards the swing foot's side
             outward = np.array([-np.sin(yaw), np.cos(yaw)]) * (1.0 if mode == "right" else -1.0)
 
@@ -1777,8 +1833,8 @@ class ControllerStack:
                 first = cands[0]
                 cands, n_ok = self._capture_first(cands, target, outward, xi, cfg.foothold_capture_margin)
                 if n_ok == 0 and cfg.foothold_capture_radius > cfg.foothold_search_radius:
-                    wider = kept_and_ranked(perception.footprint_candidates(
-                        target[:2], yaw, cfg.foothold_footprint, radius=cfg.foothold_capture_radius))
+                    wider = kept_and_ranked(in_corridor(perception.footprint_candidates(
+                        target[:2], yaw, cfg.foothold_footprint, radius=cfg.foothold_capture_radius)))
                     wider, n_wider = self._capture_first(wider, target, outward, xi,
                                                          cfg.foothold_capture_margin)
                     if n_wider:
@@ -1793,10 +1849,11 @@ class ControllerStack:
                     stride_reach=cfg.foothold_stride_reach, stance_foot=stance_foot,
                     level_half_length=cfg.foothold_level_footprint,
                     region_half_length=cfg.foothold_region_footprint)
-                cands = np.zeros((0, 3)) if fh is None else fh[None, :]
+                # a fallback beyond the corridor is dropped: the MPC's own foothold, inside it, stands
+                cands = in_corridor(np.zeros((0, 3)) if fh is None else fh[None, :])
         else:
             fh = perception.query(target[:2])
-            cands = np.zeros((0, 3)) if fh is None else fh[None, :]
+            cands = in_corridor(np.zeros((0, 3)) if fh is None else fh[None, :])
         tried: list[np.ndarray] = []
         gate = cfg.foothold_cost_gate * max(float(sol.cost), 1e-9) if cfg.foothold_cost_gate > 0 else None
         gated: list[tuple[float, int]] = []  # (cost, index in tried) of the feasible re-plans above the gate

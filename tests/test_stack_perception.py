@@ -591,6 +591,62 @@ def test_lateral_weights_move_the_foot_out_of_a_hole_inward_outward_or_along(inw
             StackConfig(**{name: 0.5})
 
 
+def test_foothold_corridor_drops_the_candidates_beyond_it():
+    """``foothold_corridor``: with an inward weight of 3 a right foot aimed into a hole is pinned beyond the
+    hole's outer edge; with the corridor's bounds short of that edge the pin is the best-ranked candidate
+    inside them (brute force over the ranked candidates); the bounds are the path's centre line ± the
+    corridor, and none without it."""
+    from types import SimpleNamespace
+
+    from srbd.stack import ControllerStack
+
+    cfg = StackConfig(perception=True, foothold_footprint=0.12, foothold_search_radius=0.4,
+                      foothold_inward_weight=3.0, foothold_corridor=0.85)
+    stack = ControllerStack(cfg)
+    _publish_hole(stack.perception.planner, -0.1)  # x from 0.475 to 0.725, y from -0.225 to 0.025
+    stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
+    sol = SimpleNamespace(swing_target=target)
+    replan, pinned = _recording_replan()
+    stack._perceive_foothold(replan, "left", stance, sol, 0.0)
+    assert pinned[0][1] < -0.225  # no bounds: beyond the hole
+    bounds = (-0.2, 1.0)
+    replan, pinned = _recording_replan()
+    stack._perceive_foothold(replan, "left", stance, sol, 0.0, y_bounds=bounds)
+    cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
+    cands = cands[(cands[:, 1] >= bounds[0]) & (cands[:, 1] <= bounds[1])]
+    d = cands[:, :2] - target[:2]
+    metric = np.hypot(d[:, 0], -d[:, 1] * np.where(-d[:, 1] < 0, 3.0, 1.0))
+    np.testing.assert_allclose(pinned[0], cands[np.argmin(metric)])
+    assert stack.corridor_y(5.0) is None  # before the reset there is no path
+    stack.home = np.array([0.0, 0.2])
+    assert stack.corridor_y(5.0) == pytest.approx((0.2 - 0.85, 0.2 + 0.85))
+    assert ControllerStack(cfg.replace(foothold_corridor=0.0)).corridor_y(5.0) is None
+    with pytest.raises(ValueError, match="foothold_corridor"):
+        StackConfig(foothold_corridor=-0.1)
+
+
+@pytest.mark.parametrize("gate", [False, True])
+def test_lane_velocity_gate_stops_the_feed_forward_once_the_com_is_past_the_lane(gate):
+    """``lane_velocity_gate``: a lane change from 0 to +0.45 m at 0.2 m/s (path y 0.1 m) feeds its speed to
+    the MPC's lateral velocity reference while the CoM is short of the lane (y 0.3 m), and with the gate
+    nothing once the CoM is at or past it (0.55, 0.9 m); a change the other way is gated by the mirror
+    rule."""
+    from srbd.stack import ControllerStack
+
+    stack = ControllerStack(StackConfig(lane_offsets=(0.0, 0.45, -0.45), lane_velocity_gate=gate))
+    stack.home = np.array([0.0, 0.1])
+    stack.lane_target, stack.lane_velocity = 0.45, 0.2
+    for com_y, short in ((0.3, True), (0.55, False), (0.9, False)):
+        want = 0.2 if short or not gate else 0.0
+        assert stack.lane_feedforward(5.0, np.array([2.0, com_y])) == want
+    stack.lane_target, stack.lane_velocity = -0.45, -0.2
+    for com_y, short in ((0.0, True), (-0.35, False)):
+        want = -0.2 if short or not gate else 0.0
+        assert stack.lane_feedforward(5.0, np.array([2.0, com_y])) == want
+    stack.lane_velocity = 0.0
+    assert stack.lane_feedforward(5.0, np.array([2.0, 0.0])) == 0.0
+
+
 def test_capture_point_puts_the_foot_that_stops_the_sideways_motion_first():
     """``foothold_capture``: the right foot aimed into a hole beside the left stance foot, whose nearest
     whole-foot candidate lies beside the stance foot's line. With the CoM swaying towards the stance foot

@@ -28,6 +28,8 @@ and on flat ground (terrain truth), ``footholds_ground`` (how many landed on eac
 ``foothold_fallback_stances`` (swings in which no whole foot fitted within ``foothold_search_radius``, so
 the fallbacks began: a wider radius, the centre line, ``foothold_fallback``),
 ``foothold_capture_reorders`` (perception checks in which ``foothold_capture`` put another candidate first),
+``corridor_solves`` (MPC steps whose free plan stepped beyond ``foothold_corridor``, solved again inside it)
+and ``corridor_infeasible`` (of those, the steps with no plan inside it, where the free plan was kept),
 ``touchdown_log`` (per touchdown: t, foot, landed x y z, target x y z,
 steppable, flat), the tracking and plan metrics of ``srbd.closed_loop.tracking_metrics`` (``plan_error_*``,
 ``mpc_switch_cost_ratio_*``), timing shares, real-time factor (wall clock; ``real_time_factor_cpu`` in CPU
@@ -266,6 +268,8 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "safe_swing_stances": stack.safe_swing_stances,
         "foothold_fallback_stances": stack.fallback_stances,
         "foothold_capture_reorders": stack.capture_reorders,
+        "corridor_solves": stack.corridor_solves,
+        "corridor_infeasible": stack.corridor_infeasible,
         "swing_heights_from_map": stack.swing_heights_from_map,
         "gated_pins": stack.gated_pins, "gated_pins_replaced": stack.gated_pins_replaced,
         "gated_pins_soft": stack.gated_pins_soft,
