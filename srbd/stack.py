@@ -136,10 +136,13 @@ class StackConfig:
     4 runs fell or left the walkway against 6, ``docs/potholes.md``),
     ``foothold_region_footprint`` (m, > 0: that half-length, the foot's toe-heel 0.09 m),
     ``foothold_corridor`` (m, >= 0; 0 = off): foot centres stay within this of the reference path's centre
-    line (its y before the lane offset): the MPC's free footholds are bounded in y to it (a linear bound in
-    the QP, so the plan itself steps inside; not the pinned ones) and perception's candidates and fallback
-    outside it are dropped (the walkway as the route's corridor: a stagger round a hole otherwise ends
-    on the lower ground beside a potholes walkway, which the map rightly calls steppable),
+    line (its y before the lane offset): in an MPC step whose free plan steps beyond it the free footholds
+    are bounded in y to it (a linear bound in the QP, so the plan itself steps inside; not the pinned ones;
+    if no plan keeps to it, the CoM near or past its edge, the free plan is kept) and perception's
+    candidates and fallback outside it are dropped (the walkway as the route's corridor: a stagger round a
+    hole otherwise ends on the lower ground beside a potholes walkway, which the map rightly calls
+    steppable; off: on the two exits it was tried on it took the capture step away, one fell and one
+    staggered 4 m off, ``docs/potholes.md``),
     ``foothold_level_footprint`` (m, > 0: that half-length; 0.14 = the foot's toe-heel half-length 0.09 m
     and 5 cm for the swing's descent: a 25 cm hole's floor holds a line of ±11 cm, but a foot coming down
     into it meets the rim), ``foothold_min_width`` (m,
@@ -221,7 +224,8 @@ class StackConfig:
     ``lane_velocity_gate`` (with ``lane_offsets``; off): the lane change's sideways speed enters the MPC's
     lateral velocity reference only while the measured CoM has not yet passed the lane it changes to (a CoM
     already past it, after a stagger round a hole, was driven further out by the feed-forward: 0.2 m/s
-    outward against a position error clipped to ``lateral_error_limit``),
+    outward against a position error clipped to ``lateral_error_limit``; off: on fresh potholes seeds
+    718-837 2 of 120 runs fell or left the walkway against the defaults' 1, ``docs/potholes.md``),
     ``lane_change_slowdown`` (with ``lane_offsets``; 1 = off): while the lane reference moves sideways the
     reference path moves forward at this fraction of ``speed`` (its x is the integral of that, the MPC's
     forward velocity reference the same): at 0.5 m/s and ``lane_rate`` 0.2 m/s a change of 0.45 m otherwise
