@@ -46,6 +46,12 @@ FOOT_HALF_WIDTH = 0.03  # m: the whole-foot checks' half width across the headin
 REACH_ACTIVE = 0.005  # m: a reach-box face this close to the planned foothold counts as active
 
 
+def _within_y(y, bounds, tol: float) -> np.ndarray:
+    """(n,) bool: which y values (n,) (m) lie within ``bounds`` (lo, hi) (m), ``tol`` (m) either way."""
+    y = np.asarray(y, float)
+    return (y >= bounds[0] - tol) & (y <= bounds[1] + tol)
+
+
 def _nominal_mpc() -> MpcConfig:
     return MpcConfig()
 
@@ -1588,8 +1594,7 @@ class ControllerStack:
                                        velocity=velocity, soft_box=soft_box, foothold_y_bounds=y_bounds)
 
             sol = replan()
-            if corridor is not None and sol.ok and np.any(np.abs(sol.footholds[1:, 1] - np.mean(corridor))
-                                                          > 0.5 * (corridor[1] - corridor[0]) + 1e-6):
+            if corridor is not None and sol.ok and not _within_y(sol.footholds[1:, 1], corridor, 1e-6).all():
                 # bounded only when it binds: an inactive bound still moves an interior-point solution
                 # (by ~1e-4 m), and the run would part from the one without the corridor at once
                 y_bounds = corridor
@@ -1600,7 +1605,7 @@ class ControllerStack:
                 else:  # no plan keeps to it (the CoM beyond its edge): the free plan, followed again
                     y_bounds = None
                     self.corridor_infeasible += 1
-                    sol = replan()
+                    self.mpc.solution = sol
             if self.perception.enabled and sol.ok:
                 if cfg.footstep_plan:
                     self._plan_footsteps(replan, mode, stance_foot, sol, yaw)
@@ -1767,7 +1772,7 @@ class ControllerStack:
         def in_corridor(c):  # c (n, 3): the candidates whose centres keep to foothold_corridor
             if y_bounds is None or len(c) == 0:
                 return c
-            return c[(c[:, 1] >= y_bounds[0] - 1e-9) & (c[:, 1] <= y_bounds[1] + 1e-9)]
+            return c[_within_y(c[:, 1], y_bounds, 1e-9)]
 
         def own_foothold_safe(safe) -> bool:  # safe (3,): the map's foothold for the MPC's target
             return np.linalg.norm(safe[:2] - target[:2]) <= 1e-6 and not (
