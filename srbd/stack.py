@@ -175,6 +175,12 @@ class StackConfig:
     for one that does; off: with a 0.3 m radius, on 160 potholes seeds 1 run fell or left the walkway
     against the defaults' 3, not established, and on seed 259 the wider search took a foothold at the
     edge of the MPC's reach box, whose pinned re-plan failed on every other solve),
+    ``foothold_sagittal_capture`` (perception with ``foothold_footprint``: the same along the heading; the
+    whole-foot candidates at least the lesser of ``foothold_sagittal_margin`` (m) and the MPC foothold's
+    margin behind the capture point predicted at touchdown come first, in their order: a foot moved to or
+    beyond it stops the CoM short of the foot, and the next step has to go backwards; on potholes seed 578
+    perception moved a foot 0.18 m forward out of a hole, onto the capture point, the robot stopped, stepped
+    0.5 m back, and staggered off the walkway; the MPC's own foothold, when safe, is never moved),
     ``foothold_retries`` (perception: when the re-plan pinned to a moved foothold is infeasible, try up to
     this many further candidates, each > 5 cm from the ones tried; 0 = keep the unpinned plan),
     ``foothold_cost_gate`` (perception with ``foothold_footprint``; > 1: a feasible pinned re-plan whose
@@ -343,6 +349,8 @@ class StackConfig:
     foothold_capture: bool = False
     foothold_capture_margin: float = 0.02
     foothold_capture_radius: float = 0.0
+    foothold_sagittal_capture: bool = False
+    foothold_sagittal_margin: float = 0.05
     foothold_retries: int = 0
     foothold_cost_gate: float = 0.0
     foothold_gate_tries: int = 4
@@ -474,6 +482,9 @@ class StackConfig:
         if not np.isfinite(self.foothold_capture_margin):
             raise ValueError(f"foothold_capture_margin must be finite (m), got "
                              f"{self.foothold_capture_margin}")
+        if not np.isfinite(self.foothold_sagittal_margin):
+            raise ValueError(f"foothold_sagittal_margin must be finite (m), got "
+                             f"{self.foothold_sagittal_margin}")
         for name in ("foothold_inward_weight", "foothold_outward_weight"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -1174,6 +1185,7 @@ class ControllerStack:
         self.fallback_stances = 0  # swings in which no whole foot fitted within foothold_search_radius
         self._fallback_swing = None  # the lift-off time of the last such swing
         self.capture_reorders = 0  # checks in which foothold_capture put another candidate first
+        self.sagittal_reorders = 0  # checks in which foothold_sagittal_capture put another candidate first
         self.corridor_solves = 0  # MPC steps whose free plan stepped beyond foothold_corridor, solved in it
         self.corridor_infeasible = 0  # of those, the steps with no plan inside it (the free one followed)
         self._height_corrected_swing = -np.inf  # the lift-off time of the last such swing
@@ -1836,6 +1848,15 @@ class ControllerStack:
                 return c
 
             cands = kept_and_ranked(cands)
+            if cfg.foothold_sagittal_capture and len(cands) and x is not None:
+                # behind the capture point along the heading first: a foot landing at or beyond it stops the
+                # CoM short of the foot, and the next step then has to go backwards
+                backward = -np.array([np.cos(yaw), np.sin(yaw)])
+                xi = self.lateral_capture_point(x, stance_foot, backward, float(sol.touchdown_time),
+                                                float(np.linalg.norm(self.params.gravity)))
+                first = cands[0]
+                cands, _ = self._capture_first(cands, target, backward, xi, cfg.foothold_sagittal_margin)
+                self.sagittal_reorders += int(np.any(cands[0] != first))
             if cfg.foothold_capture and len(cands) and x is not None:
                 xi = self.lateral_capture_point(x, stance_foot, outward, float(sol.touchdown_time),
                                                 float(np.linalg.norm(self.params.gravity)))

@@ -694,6 +694,51 @@ def test_capture_point_puts_the_foot_that_stops_the_sideways_motion_first():
         StackConfig(foothold_capture_margin=float("nan"))
 
 
+def test_sagittal_capture_keeps_a_moved_foot_behind_the_capture_point():
+    """``foothold_sagittal_capture``: the right foot aimed into a hole just short of its far edge, so its
+    nearest whole-foot candidate lies ahead of the hole. With the CoM slow (0.2 m/s) the capture point
+    predicted at touchdown lies behind that candidate, which would stop the CoM short of the foot; the first
+    candidate (in the nearest order, brute force) at least the lesser of 5 cm and the MPC foothold's margin
+    behind it is pinned instead. With the CoM fast (1.2 m/s) the nearest one is behind the capture point and
+    stays first. The prediction is checked against the pendulum integrated by scipy."""
+    from types import SimpleNamespace
+
+    from scipy.integrate import solve_ivp
+
+    from srbd.stack import ControllerStack
+
+    stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.76, -0.08, 0.0])
+    sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)  # s from the solve
+    for vx in (0.2, 1.2):
+        stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
+                                            foothold_search_radius=0.4, foothold_sagittal_capture=True))
+        _publish_hole(stack.perception.planner, -0.1)  # x from 0.475 to 0.725, y from -0.225 to 0.025
+        x = np.zeros(12)
+        x[:3] = [0.35, 0.10, 0.9]
+        x[6] = vx
+        replan, pinned = _recording_replan()
+        stack._perceive_foothold(replan, "left", stance, sol, 0.0, x=x)
+        omega = np.sqrt(9.81 / 0.9)
+        path = solve_ivp(lambda _, z, w=omega: [z[1], w ** 2 * (z[0] - stance[0])], (0.0, 0.2), [0.35, vx],
+                         rtol=1e-10, atol=1e-12)
+        xi = path.y[0, -1] + path.y[1, -1] / omega  # along the heading (+x)
+        assert -stack.lateral_capture_point(x, stance, np.array([-1.0, 0.0]), 0.2, 9.81) == pytest.approx(
+            xi, abs=1e-6)
+        cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
+        cands = cands[np.argsort(np.linalg.norm(cands[:, :2] - target[:2], axis=1), kind="stable")]
+        assert cands[0, 0] > 0.725  # the nearest: ahead of the hole
+        need = min(0.05, xi - target[0])
+        first_ok = next(c for c in cands if xi - c[0] >= need)
+        np.testing.assert_allclose(pinned[0], first_ok)
+        assert stack.sagittal_reorders == int(vx < 0.5)
+        if vx < 0.5:
+            assert pinned[0][0] < xi - need + 1e-9 and np.any(pinned[0] != cands[0])
+        else:
+            np.testing.assert_allclose(pinned[0], cands[0])
+    with pytest.raises(ValueError, match="foothold_sagittal_margin"):
+        StackConfig(foothold_sagittal_margin=float("inf"))
+
+
 def _foot_lines_blocked(blocked, X, Y, x, y, half, clearance, dx, cell):
     """An obstacle cell overlapping the slice at ``x`` (± dx/2) within ``clearance`` of either foot line of
     a CoM at ``y`` (brute force over the map's cells)."""

@@ -28,6 +28,7 @@ and on flat ground (terrain truth), ``footholds_ground`` (how many landed on eac
 ``foothold_fallback_stances`` (swings in which no whole foot fitted within ``foothold_search_radius``, so
 the fallbacks began: a wider radius, the centre line, ``foothold_fallback``),
 ``foothold_capture_reorders`` (perception checks in which ``foothold_capture`` put another candidate first),
+``foothold_sagittal_reorders`` (the same for ``foothold_sagittal_capture``),
 ``corridor_solves`` (MPC steps whose free plan stepped beyond ``foothold_corridor``, solved again inside it)
 and ``corridor_infeasible`` (of those, the steps with no plan inside it, where the free plan was kept),
 ``touchdown_log`` (per touchdown: t, foot, landed x y z, target x y z,
@@ -268,6 +269,7 @@ def run(config: Config, out: Path, seed: int, progress: bool = True) -> dict:
         "safe_swing_stances": stack.safe_swing_stances,
         "foothold_fallback_stances": stack.fallback_stances,
         "foothold_capture_reorders": stack.capture_reorders,
+        "foothold_sagittal_reorders": stack.sagittal_reorders,
         "corridor_solves": stack.corridor_solves,
         "corridor_infeasible": stack.corridor_infeasible,
         "swing_heights_from_map": stack.swing_heights_from_map,
