@@ -1945,7 +1945,8 @@ class ControllerStack:
         (their coordinate along ``outward`` minus ``xi``) is at least the lesser of ``margin`` and the MPC
         foothold ``target``'s, then the rest, each part in its order; and how many are in the first part."""
         need = min(margin, float(np.asarray(target, float)[:2] @ outward) - xi)
-        ok = cands[:, :2] @ outward - xi >= need
+        # 1e-9 m: the MPC's own foothold among the candidates must not fail its own margin by a rounding
+        ok = cands[:, :2] @ outward - xi >= need - 1e-9
         return np.concatenate([cands[ok], cands[~ok]]), int(ok.sum())
 
     @staticmethod

@@ -739,6 +739,29 @@ def test_sagittal_capture_keeps_a_moved_foot_behind_the_capture_point():
         StackConfig(foothold_sagittal_margin=float("inf"))
 
 
+def test_capture_partition_keeps_the_mpc_foothold_first_on_its_own_margin():
+    """The capture partition (``foothold_capture``, ``foothold_sagittal_capture``) asks of a candidate at
+    least the lesser of the margin and the MPC foothold's own margin, so the MPC's foothold among the
+    candidates always passes: over 1000 random headings, footholds and capture points it stays first (the
+    margins computed for the matrix of candidates and for the foothold alone differ by a rounding on about
+    1 in 11 of them), while a candidate 1 mm short of the margin is put behind the rest."""
+    from srbd.stack import ControllerStack
+
+    rng = np.random.default_rng(0)
+    for _ in range(1000):
+        yaw = rng.uniform(-np.pi, np.pi)
+        direction = np.array([np.cos(yaw), np.sin(yaw)])
+        target = rng.uniform(-5.0, 5.0, 3)
+        own_margin = rng.uniform(-0.1, 0.1)
+        xi = float(target[:2] @ direction) - own_margin
+        short = target.copy()  # 1 mm short of the margin asked, min(0.05, own_margin)
+        short[:2] -= (own_margin - min(0.05, own_margin) + 0.001) * direction
+        cands = np.vstack([target, short, rng.uniform(-5.0, 5.0, (4, 3))])
+        out, n_ok = ControllerStack._capture_first(cands, target, direction, xi, 0.05)
+        np.testing.assert_array_equal(out[0], target)
+        assert not any(np.array_equal(row, short) for row in out[:n_ok])
+
+
 def _foot_lines_blocked(blocked, X, Y, x, y, half, clearance, dx, cell):
     """An obstacle cell overlapping the slice at ``x`` (± dx/2) within ``clearance`` of either foot line of
     a CoM at ``y`` (brute force over the map's cells)."""
