@@ -39,6 +39,10 @@ all of them. For the batch this gives
   foot before it (the linear inverted pendulum on that foot's line, ``ControllerStack.lateral_capture_point``
   with no time ahead), its percentiles and the share inward of it: a foot inward of it cannot stop the CoM's
   sideways motion, which then carries the CoM past the new stance foot;
+- the backward steps (``backward_steps``): the footholds after the start that land more than 0.3 m behind
+  the other foot's last along the course (world x), in how many runs, and in how many of the runs that fell
+  or left the walkway: a foot placed at or beyond the CoM's capture point stops the CoM short of it, and
+  the next step has to go back;
 - the stance force (needs the per-tick log): the runs with an unloaded stance after the stack's start
   (``srbd.fall_events.unloaded_stance_times``) and how many such stances, and how closely the stance foot's
   measured normal force follows the MPC's (``stance_force_errors``: the median and 90th percentile of
@@ -231,6 +235,17 @@ def capture_margins(t, x, touchdowns, start_time: float, gravity: float = 9.81) 
     return np.asarray(out)
 
 
+def backward_steps(touchdowns, start_time: float, behind: float = 0.3) -> list[float]:
+    """m: for each touchdown from ``start_time`` s that follows one of the other foot, how far it lands
+    behind that foot along world x (the course's direction), where more than ``behind`` m (``touchdowns``
+    the ``touchdown_log`` rows: t, side, landed x y z, ...)."""
+    out = []
+    for before, row in zip(touchdowns[:-1], touchdowns[1:]):
+        if row[0] >= start_time and row[1] != before[1] and before[2] - row[2] > behind:
+            out.append(float(before[2] - row[2]))
+    return out
+
+
 def _run_dirs(paths) -> list[Path]:
     """Run directories: each path with a ``walk.json``, or each sub-directory of a batch directory."""
     dirs = []
@@ -255,6 +270,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     moves, unloaded, force_errors, off_cells = Counter(), Counter(), [], Counter()
     ground, left_seeds, failed_seeds = Counter(), [], []
     miss, miss_off, margins = [], [], []  # m: landed minus swing target, horizontal; capture margins
+    backward = Counter()
     for d in dirs:
         record = json.loads((d / "walk.json").read_text())
         m, config = record["metrics"], record.get("config", {})
@@ -291,6 +307,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         # the lane changes at the holes need the CoM and the reference path
         log = full if lane_run and {"x", "xref"} <= set(full) else None
         terrain = run_terrain(config)
+        left = False
         if terrain is not None:
             kinds = foothold_ground(terrain, rows)
             ground.update(ground_truth_footholds(terrain, rows, kinds))
@@ -302,6 +319,9 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
             for u in unsteppable_footholds(terrain, rows, kinds):
                 off_cells.update([u["kind"]])
                 off_cells[u["kind"] + "_aimed_in_hole"] += u["target_in_hole"]
+        back = backward_steps(rows, start)
+        backward.update(steps=len(back), runs=bool(back),
+                        failed_runs=bool(back) and (fell or left))
         if terrain is not None and len(terrain.holes):
             for p in hole_passages(terrain, rows, m["time_to_fall_s"] if fell else None, rules, events):
                 kind = "straddled" if p["straddled"] else "other"
@@ -330,6 +350,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
            "footholds": step_all["n"],
            "unsteppable": {k: off_cells[k] for k in UNSTEPPABLE_KINDS}
            | {k + "_aimed_in_hole": off_cells[k + "_aimed_in_hole"] for k in UNSTEPPABLE_KINDS},
+           "backward_steps": {k: backward[k] for k in ("steps", "runs", "failed_runs")},
            "passages": {k: passages[k] for k in ("straddled", "straddled_fall_follows", "other",
                                                  "other_fall_follows", "straddled_lane_change",
                                                  "straddled_logged", "other_lane_change", "other_logged")}}
@@ -421,6 +442,9 @@ def _print(name: str, s: dict) -> None:
         print(f"  capture margin at touchdown (outward of the CoM's lateral capture point, {c['n']} "
               f"footholds): median {100 * c['median']:.1f} cm, 1st percentile {100 * c['p1']:.1f} cm, 99th "
               f"{100 * c['p99']:.1f} cm; {100 * c['inward_fraction']:.1f} % inward of it")
+    b = s["backward_steps"]
+    print(f"  backward steps (a foot landing more than 0.3 m behind the other along x): {b['steps']}, in "
+          f"{b['runs']} of {s['runs']} runs, {b['failed_runs']} of the {s['fell_or_left']} that fell or left")
     p = s["passages"]
     total = p["straddled"] + p["other"]
     if total:

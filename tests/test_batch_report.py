@@ -9,6 +9,7 @@ import pytest
 from sim.terrain import Terrain
 from srbd.batch_report import (
     PassageRules,
+    backward_steps,
     batch_summary,
     capture_margins,
     foothold_ground,
@@ -416,3 +417,31 @@ def test_batch_summary_reports_the_capture_margins_of_a_logged_run(tmp_path, cap
     main([str(d)])
     assert "capture margin at touchdown (outward of the CoM's lateral capture point, 6 footholds): median " \
            "15.0 cm" in capsys.readouterr().out
+
+
+def test_backward_steps_are_the_footholds_landing_behind_the_other_foot(tmp_path, capsys):
+    """Footholds 0.2 m apart along x with one step 0.5 m back (x 0.7 after 1.2) and one 0.2 m back (1.2
+    after 1.4): the backward step is the one 0.5 m behind the other foot's last (the 0.2 m one counts with
+    a 0.1 m threshold), a step before the start or a second touchdown of the same foot is not counted; the
+    batch counts it in its run, and in the runs that fell."""
+    xs = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.2, 0.7, 1.2, 1.4, 1.2]
+    rows = _touchdowns(xs, np.zeros(len(xs)))
+    assert backward_steps(rows, 0.0) == [pytest.approx(0.5)]
+    assert backward_steps(rows, 0.0, behind=0.1) == [pytest.approx(0.5), pytest.approx(0.2)]
+    assert backward_steps(rows, rows[7][0] + 0.01) == []  # the backward step is before the start
+    same_foot = [list(r) for r in rows]
+    same_foot[7][1] = same_foot[6][1]  # the same foot twice: no other foot before it
+    assert backward_steps(same_foot, 0.0) == []
+    forward = _touchdowns(xs[:6], np.zeros(6))
+    for name, seed, run_rows, fell in (("s1", 1, rows, True), ("s2", 2, forward, False)):
+        d = tmp_path / "b" / name
+        d.mkdir(parents=True)
+        metrics = {"fell": fell, "time_to_fall_s": 5.0 if fell else None, "duration_s": 20.0,
+                   "touchdown_log": run_rows, "stack_config": {}}
+        (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": seed},
+                                                 "metrics": metrics}))
+    s = batch_summary([tmp_path / "b"])
+    assert s["backward_steps"] == {"steps": 1, "runs": 1, "failed_runs": 1}
+    main([str(tmp_path / "b")])
+    assert "backward steps (a foot landing more than 0.3 m behind the other along x): 1, in 1 of 2 runs, " \
+           "1 of the 1 that fell or left" in capsys.readouterr().out
