@@ -180,7 +180,9 @@ class StackConfig:
     margin behind the capture point predicted at touchdown come first, in their order: a foot moved to or
     beyond it stops the CoM short of the foot, and the next step has to go backwards; on potholes seed 578
     perception moved a foot 0.18 m forward out of a hole, onto the capture point, the robot stopped, stepped
-    0.5 m back, and staggered off the walkway; the MPC's own foothold, when safe, is never moved),
+    0.5 m back, and staggered off the walkway; the MPC's own foothold, when safe, is never moved; off: on
+    fresh potholes seeds 838-871 it cut the backward steps (> 0.3 m) from 12 to 3 but 3 of 34 runs fell or
+    left the walkway against the defaults' 1),
     ``foothold_retries`` (perception: when the re-plan pinned to a moved foothold is infeasible, try up to
     this many further candidates, each > 5 cm from the ones tried; 0 = keep the unpinned plan),
     ``foothold_cost_gate`` (perception with ``foothold_footprint``; > 1: a feasible pinned re-plan whose
