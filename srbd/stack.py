@@ -1850,18 +1850,21 @@ class ControllerStack:
                 return c
 
             cands = kept_and_ranked(cands)
+
+            def capture_point(direction):  # m along direction (2, unit), predicted at the plan's touchdown
+                return self.lateral_capture_point(x, stance_foot, direction, float(sol.touchdown_time),
+                                                  float(np.linalg.norm(self.params.gravity)))
+
             if cfg.foothold_sagittal_capture and len(cands) and x is not None:
                 # behind the capture point along the heading first: a foot landing at or beyond it stops the
                 # CoM short of the foot, and the next step then has to go backwards
                 backward = -np.array([np.cos(yaw), np.sin(yaw)])
-                xi = self.lateral_capture_point(x, stance_foot, backward, float(sol.touchdown_time),
-                                                float(np.linalg.norm(self.params.gravity)))
                 first = cands[0]
-                cands, _ = self._capture_first(cands, target, backward, xi, cfg.foothold_sagittal_margin)
+                cands, _ = self._capture_first(cands, target, backward, capture_point(backward),
+                                               cfg.foothold_sagittal_margin)
                 self.sagittal_reorders += int(np.any(cands[0] != first))
             if cfg.foothold_capture and len(cands) and x is not None:
-                xi = self.lateral_capture_point(x, stance_foot, outward, float(sol.touchdown_time),
-                                                float(np.linalg.norm(self.params.gravity)))
+                xi = capture_point(outward)
                 first = cands[0]
                 cands, n_ok = self._capture_first(cands, target, outward, xi, cfg.foothold_capture_margin)
                 if n_ok == 0 and cfg.foothold_capture_radius > cfg.foothold_search_radius:

@@ -162,12 +162,7 @@ def test_ground_truth_counts_every_foothold_and_a_foothold_beside_the_walkway_is
                       ("off_walkway", True): 1, ("level", False): 1}
     assert left_walkway(terrain, rows) and not left_walkway(terrain, rows[:3])
     for name, seed, run_rows, fell in (("s9", 9, rows, False), ("s9b", 9, rows[:3], True)):
-        d = tmp_path / "b" / name
-        d.mkdir(parents=True)
-        metrics = {"fell": fell, "time_to_fall_s": 5.0 if fell else None, "duration_s": 20.0,
-                   "touchdown_log": run_rows, "stack_config": {}}
-        (d / "walk.json").write_text(json.dumps({"config": {"terrain": "potholes", "terrain_seed": seed},
-                                                 "metrics": metrics}))
+        _write_walk_json(tmp_path / "b" / name, seed, fell, run_rows, "potholes")
     s = batch_summary([tmp_path / "b"])
     assert (s["falls"], s["left_walkway_seeds"], s["fell_or_left"]) == (1, [9], 2)
     assert s["ground_truth"]["hole_floor_steppable"] == 2 and s["ground_truth"]["off_walkway_steppable"] == 1
@@ -180,15 +175,20 @@ def test_ground_truth_counts_every_foothold_and_a_foothold_beside_the_walkway_is
     assert pair["only_baseline"] == [2] and pair["only_batch"] == [] and pair["mcnemar_p"] == 1.0
 
 
-def _write_run(d, seed, fell, steppable):
+def _write_walk_json(d, seed, fell, rows, terrain="flat"):
+    """A run directory ``d`` with only a ``walk.json``: the touchdown ``rows``, a fall at 5 s if ``fell``."""
     d.mkdir(parents=True)
+    metrics = {"fell": fell, "time_to_fall_s": 5.0 if fell else None, "duration_s": 20.0,
+               "touchdown_log": rows, "stack_config": {}}
+    (d / "walk.json").write_text(json.dumps({"config": {"terrain": terrain, "terrain_seed": seed},
+                                             "metrics": metrics}))
+
+
+def _write_run(d, seed, fell, steppable):
     rows = _touchdowns(np.arange(0.0, 3.0, 0.25), np.zeros(12))
     for r, s in zip(rows, steppable):
         r[8] = s
-    metrics = {"fell": fell, "time_to_fall_s": 5.0 if fell else None, "duration_s": 20.0,
-               "touchdown_log": rows, "stack_config": {}}
-    (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": seed},
-                                             "metrics": metrics}))
+    _write_walk_json(d, seed, fell, rows)
 
 
 def test_batch_summary_counts_falls_and_footholds_and_compares_two_batches(tmp_path, capsys):
@@ -434,12 +434,7 @@ def test_backward_steps_are_the_footholds_landing_behind_the_other_foot(tmp_path
     assert backward_steps(same_foot, 0.0) == []
     forward = _touchdowns(xs[:6], np.zeros(6))
     for name, seed, run_rows, fell in (("s1", 1, rows, True), ("s2", 2, forward, False)):
-        d = tmp_path / "b" / name
-        d.mkdir(parents=True)
-        metrics = {"fell": fell, "time_to_fall_s": 5.0 if fell else None, "duration_s": 20.0,
-                   "touchdown_log": run_rows, "stack_config": {}}
-        (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": seed},
-                                                 "metrics": metrics}))
+        _write_walk_json(tmp_path / "b" / name, seed, fell, run_rows)
     s = batch_summary([tmp_path / "b"])
     assert s["backward_steps"] == {"steps": 1, "runs": 1, "failed_runs": 1}
     main([str(tmp_path / "b")])
