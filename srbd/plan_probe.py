@@ -31,6 +31,8 @@ def probe(run_dir, t: float, limits=(0.1, 0.3, 1.0), lane_y: float | None = None
     from srbd.closed_loop import stack_config
     from srbd.stack import ControllerStack
 
+    if any(not limit > 0 for limit in limits):
+        raise ValueError(f"a clip limit must be > 0 m, got {list(limits)}")
     run_dir = Path(run_dir)
     record = json.loads((run_dir / "walk.json").read_text())
     log = read_log(run_dir / "log", ("t", "x", "xref", "mode", "r"))
@@ -49,8 +51,6 @@ def probe(run_dir, t: float, limits=(0.1, 0.3, 1.0), lane_y: float | None = None
     mpc = ControllerStack(config).mpc.mpc
     stance = "left" if mode > 0 else "right"
     horizon = config.mpc.n_modes * config.mpc.mode_duration
-    if any(not limit > 0 for limit in limits):
-        raise ValueError(f"a clip limit must be > 0 m, got {list(limits)}")
 
     def plan(ref_y):
         sol = mpc.solve(x, phase=float(log["t"][i] - start), stance=stance, stance_foot=foot,
