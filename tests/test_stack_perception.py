@@ -647,6 +647,20 @@ def test_lane_velocity_gate_stops_the_feed_forward_once_the_com_is_past_the_lane
     assert stack.lane_feedforward(5.0, np.array([2.0, 0.0])) == 0.0
 
 
+def _capture_case(**options):
+    """A perception stack with whole-foot candidates (0.12 m, searched 0.4 m) and ``options``, over the hole
+    of ``_publish_hole`` at y = −0.1 (x from 0.475 to 0.725, y from −0.225 to 0.025); and a CoM state at
+    rest at (0.35, 0.10, 0.9) m for the caller's velocity."""
+    from srbd.stack import ControllerStack
+
+    stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12, foothold_search_radius=0.4,
+                                        **options))
+    _publish_hole(stack.perception.planner, -0.1)
+    x = np.zeros(12)
+    x[:3] = [0.35, 0.10, 0.9]
+    return stack, x
+
+
 def test_capture_point_puts_the_foot_that_stops_the_sideways_motion_first():
     """``foothold_capture``: the right foot aimed into a hole beside the left stance foot, whose nearest
     whole-foot candidate lies beside the stance foot's line. With the CoM swaying towards the stance foot
@@ -658,18 +672,12 @@ def test_capture_point_puts_the_foot_that_stops_the_sideways_motion_first():
 
     from scipy.integrate import solve_ivp
 
-    from srbd.stack import ControllerStack
-
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
     outward = np.array([0.0, -1.0])  # the right foot's side
     sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)  # s from the solve
     pinned = {}
     for vy in (0.3, -0.5):
-        stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
-                                            foothold_search_radius=0.4, foothold_capture=True))
-        _publish_hole(stack.perception.planner, -0.1)  # x from 0.475 to 0.725, y from -0.225 to 0.025
-        x = np.zeros(12)
-        x[:3] = [0.35, 0.10, 0.9]
+        stack, x = _capture_case(foothold_capture=True)
         x[7] = vy
 
         def replan(footholds=None, regions=None, vy=vy):
@@ -705,16 +713,10 @@ def test_sagittal_capture_keeps_a_moved_foot_behind_the_capture_point():
 
     from scipy.integrate import solve_ivp
 
-    from srbd.stack import ControllerStack
-
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.76, -0.08, 0.0])
     sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)  # s from the solve
     for vx in (0.2, 1.2):
-        stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12,
-                                            foothold_search_radius=0.4, foothold_sagittal_capture=True))
-        _publish_hole(stack.perception.planner, -0.1)  # x from 0.475 to 0.725, y from -0.225 to 0.025
-        x = np.zeros(12)
-        x[:3] = [0.35, 0.10, 0.9]
+        stack, x = _capture_case(foothold_sagittal_capture=True)
         x[6] = vx
         replan, pinned = _recording_replan()
         stack._perceive_foothold(replan, "left", stance, sol, 0.0, x=x)
