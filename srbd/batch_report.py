@@ -43,6 +43,11 @@ all of them. For the batch this gives
   the other foot's last along the course (world x), in how many runs, and in how many of the runs that fell
   or left the walkway: a foot placed at or beyond the CoM's capture point stops the CoM short of it, and
   the next step has to go back;
+- the runs far off their lane (``off_lane_seeds``): those whose CoM came more than ``--off-lane`` m (0.5) off
+  the lane reference after the stack's start (``walk.json``'s ``com_position_max_abs`` in y: the stance
+  ticks' largest |CoM y − reference y|, before the MPC's ``lateral_error_limit`` clip), which with
+  ``--against`` are paired like the falls: a run that leaves the walkway was far off its lane first, and far
+  off the lane is the commoner event, so it shows a change in how the exits start on fewer seeds;
 - the stance force (needs the per-tick log): the runs with an unloaded stance after the stack's start
   (``srbd.fall_events.unloaded_stance_times``) and how many such stances, and how closely the stance foot's
   measured normal force follows the MPC's (``stance_force_errors``: the median and 90th percentile of
@@ -258,8 +263,11 @@ def _run_dirs(paths) -> list[Path]:
 
 
 def batch_summary(paths, rules: PassageRules = PassageRules(),
-                  events: EventRules = DEFAULT_EVENT_RULES) -> dict:
-    """The module docstring's figures for the runs under ``paths``; raises when none has a ``walk.json``."""
+                  events: EventRules = DEFAULT_EVENT_RULES, off_lane: float = 0.5) -> dict:
+    """The module docstring's figures for the runs under ``paths``; raises when none has a ``walk.json``.
+    ``off_lane`` (m): how far off its lane reference a run's CoM must come to count as far off the lane."""
+    if not off_lane > 0:
+        raise ValueError(f"off_lane must be > 0 m, got {off_lane}")
     from sim.logging import read_log
     from srbd.experiments.sweep import wilson_ci
 
@@ -270,7 +278,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     moves, unloaded, force_errors, off_cells = Counter(), Counter(), [], Counter()
     ground, left_seeds, failed_seeds = Counter(), [], []
     miss, miss_off, margins = [], [], []  # m: landed minus swing target, horizontal; capture margins
-    backward = Counter()
+    backward, off_lane_seeds = Counter(), []
     for d in dirs:
         record = json.loads((d / "walk.json").read_text())
         m, config = record["metrics"], record.get("config", {})
@@ -279,6 +287,9 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         seeds.append(config.get("terrain_seed"))
         if fell:
             fell_seeds.append(config.get("terrain_seed"))
+        lateral_max = (m.get("com_position_max_abs") or [None, None])[1]  # absent: the stack never started
+        if lateral_max is not None and lateral_max > off_lane:
+            off_lane_seeds.append(config.get("terrain_seed"))
         known = [r[8] for r in rows if r[8] is not None]  # None: no map when the foot landed
         step_all.update(on=sum(map(bool, known)), n=len(known))
         if not fell:
@@ -351,6 +362,8 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
            "unsteppable": {k: off_cells[k] for k in UNSTEPPABLE_KINDS}
            | {k + "_aimed_in_hole": off_cells[k + "_aimed_in_hole"] for k in UNSTEPPABLE_KINDS},
            "backward_steps": {k: backward[k] for k in ("steps", "runs", "failed_runs")},
+           "off_lane": off_lane, "off_lane_seeds": sorted(s for s in off_lane_seeds if s is not None),
+           "off_lane_failed": len(set(off_lane_seeds) & set(failed_seeds)),
            "passages": {k: passages[k] for k in ("straddled", "straddled_fall_follows", "other",
                                                  "other_fall_follows", "straddled_lane_change",
                                                  "straddled_logged", "other_lane_change", "other_logged")}}
@@ -445,6 +458,10 @@ def _print(name: str, s: dict) -> None:
     b = s["backward_steps"]
     print(f"  backward steps (a foot landing more than 0.3 m behind the other along x): {b['steps']}, in "
           f"{b['runs']} of {s['runs']} runs, {b['failed_runs']} of the {s['fell_or_left']} that fell or left")
+    far = s["off_lane_seeds"]
+    print(f"  far off the lane (CoM more than {s['off_lane']:g} m off its reference): {len(far)} of "
+          f"{s['runs']} runs, {s['off_lane_failed']} of the {s['fell_or_left']} that fell or left; "
+          f"seeds {far}")
     p = s["passages"]
     total = p["straddled"] + p["other"]
     if total:
@@ -474,13 +491,14 @@ def main(argv=None) -> dict:
     parser.add_argument("--against", nargs="+", default=None, help="the baseline batch's directories")
     parser.add_argument("--reach", type=float, default=PassageRules.reach, help="m, along x of a hole")
     parser.add_argument("--after", type=float, default=PassageRules.after, help="s, passage to fall")
+    parser.add_argument("--off-lane", type=float, default=0.5, help="m, CoM off its lane reference")
     parser.add_argument("--out", default=None, help="write the summaries as JSON here")
     args = parser.parse_args(argv)
     rules = PassageRules(args.reach, args.after)
-    result = {"batch": batch_summary(args.runs, rules)}
+    result = {"batch": batch_summary(args.runs, rules, off_lane=args.off_lane)}
     _print("batch", result["batch"])
     if args.against:
-        result["baseline"] = batch_summary(args.against, rules)
+        result["baseline"] = batch_summary(args.against, rules, off_lane=args.off_lane)
         _print("baseline", result["baseline"])
         result["fisher_p"] = compare(result["batch"], result["baseline"])
         print(f"Fisher's exact test (two-sided) of the falls: p = {result['fisher_p']:.3f}")
@@ -494,6 +512,10 @@ def main(argv=None) -> dict:
             result["paired_fell_or_left"] = left
             print(f"  fell or left the walkway: only the batch on {left['only_batch']}, only the baseline on "
                   f"{left['only_baseline']}; exact McNemar p = {left['mcnemar_p']:.3f}")
+            far = paired(result["batch"], result["baseline"], "off_lane_seeds")
+            result["paired_off_lane"] = far
+            print(f"  far off the lane: only the batch on {far['only_batch']}, only the baseline on "
+                  f"{far['only_baseline']}; exact McNemar p = {far['mcnemar_p']:.3f}")
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=1))
     return result

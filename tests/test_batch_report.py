@@ -440,3 +440,38 @@ def test_backward_steps_are_the_footholds_landing_behind_the_other_foot(tmp_path
     main([str(tmp_path / "b")])
     assert "backward steps (a foot landing more than 0.3 m behind the other along x): 1, in 1 of 2 runs, " \
            "1 of the 1 that fell or left" in capsys.readouterr().out
+
+
+def test_runs_far_off_the_lane_are_the_stance_ticks_beyond_the_threshold_and_are_paired(tmp_path, capsys):
+    """The CoM's largest y error from ``tracking_metrics`` (stance ticks after the start only) decides which
+    runs were far off their lane: a 0.9 m error in double support or before the start does not count."""
+    from types import SimpleNamespace
+
+    from srbd.closed_loop import tracking_metrics
+
+    t = np.arange(0.0, 4.0, 0.01)
+    mode = np.where(t < 3.0, 1, 0)  # stance, then double support from 3 s
+    x, xref = np.zeros((len(t), 12)), np.zeros((len(t), 12))
+    xref[:, 1] = 0.15  # the lane
+    peaks = {1: 0.6, 2: 0.45, 3: None}  # seed: the peak error in stance at 2 s (None: only outside stance)
+    for b, far in (("a", (1,)), ("b", (1, 2))):
+        for seed, peak in peaks.items():
+            y = 0.15 + np.where((t > 3.5) | (t < 0.5), 0.9, 0.0)  # double support and before the start
+            if peak is not None:
+                y = y + (peak if b == "a" or seed != 2 else 0.55) * np.exp(-((t - 2.0) / 0.2) ** 2)
+            x[:, 1] = y
+            metrics = tracking_metrics(SimpleNamespace(log={"t": t, "mode": mode, "x": x, "xref": xref,
+                                                            "mpc_solved": np.zeros(len(t))}), 0.5)
+            d = tmp_path / b / f"s{seed}"
+            _write_walk_json(d, seed, False, [])
+            record = json.loads((d / "walk.json").read_text())
+            record["metrics"]["com_position_max_abs"] = metrics["com_position_max_abs"]
+            (d / "walk.json").write_text(json.dumps(record))
+    assert batch_summary([tmp_path / "a"])["off_lane_seeds"] == [1]
+    assert batch_summary([tmp_path / "a"], off_lane=0.4)["off_lane_seeds"] == [1, 2]
+    result = main([str(tmp_path / "b"), "--against", str(tmp_path / "a")])
+    assert result["batch"]["off_lane_seeds"] == [1, 2]
+    assert result["paired_off_lane"] == {"common": 3, "only_batch": [2], "only_baseline": [], "mcnemar_p": 1.0}
+    assert "far off the lane (CoM more than 0.5 m off its reference): 2 of 3 runs" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="off_lane"):
+        batch_summary([tmp_path / "a"], off_lane=0.0)
