@@ -453,12 +453,13 @@ def test_runs_far_off_the_lane_are_the_stance_ticks_beyond_the_threshold_and_are
     mode = np.where(t < 3.0, 1, 0)  # stance, then double support from 3 s
     x, xref = np.zeros((len(t), 12)), np.zeros((len(t), 12))
     xref[:, 1] = 0.15  # the lane
-    peaks = {1: 0.6, 2: 0.45, 3: None}  # seed: the peak error in stance at 2 s (None: only outside stance)
-    for b, far in (("a", (1,)), ("b", (1, 2))):
-        for seed, peak in peaks.items():
+    # batch: {seed: the peak error in stance at 2 s}; None: 0.9 m only outside stance
+    peaks = {"a": {1: 0.6, 2: 0.45, 3: None}, "b": {1: 0.6, 2: 0.55, 3: None}}
+    for b in peaks:
+        for seed, peak in peaks[b].items():
             y = 0.15 + np.where((t > 3.5) | (t < 0.5), 0.9, 0.0)  # double support and before the start
             if peak is not None:
-                y = y + (peak if b == "a" or seed != 2 else 0.55) * np.exp(-((t - 2.0) / 0.2) ** 2)
+                y = y + peak * np.exp(-((t - 2.0) / 0.2) ** 2)
             x[:, 1] = y
             metrics = tracking_metrics(SimpleNamespace(log={"t": t, "mode": mode, "x": x, "xref": xref,
                                                             "mpc_solved": np.zeros(len(t))}), 0.5)
@@ -471,7 +472,8 @@ def test_runs_far_off_the_lane_are_the_stance_ticks_beyond_the_threshold_and_are
     assert batch_summary([tmp_path / "a"], off_lane=0.4)["off_lane_seeds"] == [1, 2]
     result = main([str(tmp_path / "b"), "--against", str(tmp_path / "a")])
     assert result["batch"]["off_lane_seeds"] == [1, 2]
-    assert result["paired_off_lane"] == {"common": 3, "only_batch": [2], "only_baseline": [], "mcnemar_p": 1.0}
+    assert result["paired_off_lane"] == {"common": 3, "only_batch": [2], "only_baseline": [],
+                                         "mcnemar_p": 1.0}
     assert "far off the lane (CoM more than 0.5 m off its reference): 2 of 3 runs" in capsys.readouterr().out
     with pytest.raises(ValueError, match="off_lane"):
         batch_summary([tmp_path / "a"], off_lane=0.0)
