@@ -47,7 +47,9 @@ all of them. For the batch this gives
   the lane reference after the stack's start (``walk.json``'s ``com_position_max_abs`` in y: the stance
   ticks' largest |CoM y − reference y|, before the MPC's ``lateral_error_limit`` clip), which with
   ``--against`` are paired like the falls: a run that leaves the walkway was far off its lane first, and far
-  off the lane is the commoner event, so it shows a change in how the exits start on fewer seeds;
+  off the lane is the commoner event, so it shows a change in how the exits start on fewer seeds; with the
+  per-tick log, how each got there (``off_lane_onset``): the CoM's and the lane reference's sideways moves in
+  the second before;
 - the stance force (needs the per-tick log): the runs with an unloaded stance after the stack's start
   (``srbd.fall_events.unloaded_stance_times``) and how many such stances, and how closely the stance foot's
   measured normal force follows the MPC's (``stance_force_errors``: the median and 90th percentile of
@@ -251,6 +253,21 @@ def backward_steps(touchdowns, start_time: float, behind: float = 0.3) -> list[f
     return out
 
 
+def off_lane_onset(t, y, y_ref, mode, start_time: float, off_lane: float = 0.5,
+                   window: float = 1.0) -> dict | None:
+    """How a run first came more than ``off_lane`` m off its lane (None if it never did in stance after
+    ``start_time`` s): the time ``t`` (s) of that stance tick, and over the ``window`` s before it how far the
+    CoM moved sideways (``com_dy``, m, the CoM y ``y``) and how far the lane reference did (``lane_dy``, the
+    reference y ``y_ref``): a CoM that staggers moves itself off the lane, one that lags a lane change is
+    left there by the reference."""
+    far = np.flatnonzero((t >= start_time) & (mode != 0) & (np.abs(y - y_ref) > off_lane))
+    if not len(far):
+        return None
+    i = int(far[0])
+    j = int(np.searchsorted(t, t[i] - window))
+    return {"t": float(t[i]), "com_dy": float(y[i] - y[j]), "lane_dy": float(y_ref[i] - y_ref[j])}
+
+
 def _run_dirs(paths) -> list[Path]:
     """Run directories: each path with a ``walk.json``, or each sub-directory of a batch directory."""
     dirs = []
@@ -278,7 +295,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     moves, unloaded, force_errors, off_cells = Counter(), Counter(), [], Counter()
     ground, left_seeds, failed_seeds = Counter(), [], []
     miss, miss_off, margins = [], [], []  # m: landed minus swing target, horizontal; capture margins
-    backward, off_lane_seeds = Counter(), []
+    backward, off_lane_seeds, onsets = Counter(), [], []
     for d in dirs:
         record = json.loads((d / "walk.json").read_text())
         m, config = record["metrics"], record.get("config", {})
@@ -310,6 +327,10 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
                                                     start))
         if "x" in full:
             margins.append(capture_margins(full["t"], full["x"], rows, start))
+        onset = None
+        if {"x", "xref", "mode"} <= set(full):
+            onset = off_lane_onset(full["t"], full["x"][:, 1], full["xref"][:, 1], full["mode"], start,
+                                   off_lane)
         lane_run = bool(full) and bool(stack.get("lane_offsets"))
         if lane_run and "xref" in full:
             lanes.append(lane_shares(full["t"], full["xref"][:, 1], start, stack["lane_offsets"]))
@@ -330,6 +351,8 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
             for u in unsteppable_footholds(terrain, rows, kinds):
                 off_cells.update([u["kind"]])
                 off_cells[u["kind"] + "_aimed_in_hole"] += u["target_in_hole"]
+        if onset is not None:
+            onsets.append(onset | {"seed": config.get("terrain_seed"), "failed": fell or left})
         back = backward_steps(rows, start)
         backward.update(steps=len(back), runs=bool(back),
                         failed_runs=bool(back) and (fell or left))
@@ -363,7 +386,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
            | {k + "_aimed_in_hole": off_cells[k + "_aimed_in_hole"] for k in UNSTEPPABLE_KINDS},
            "backward_steps": {k: backward[k] for k in ("steps", "runs", "failed_runs")},
            "off_lane": off_lane, "off_lane_seeds": sorted(s for s in off_lane_seeds if s is not None),
-           "off_lane_failed": len(set(off_lane_seeds) & set(failed_seeds)),
+           "off_lane_failed": len(set(off_lane_seeds) & set(failed_seeds)), "off_lane_onsets": onsets,
            "passages": {k: passages[k] for k in ("straddled", "straddled_fall_follows", "other",
                                                  "other_fall_follows", "straddled_lane_change",
                                                  "straddled_logged", "other_lane_change", "other_logged")}}
@@ -462,6 +485,13 @@ def _print(name: str, s: dict) -> None:
     print(f"  far off the lane (CoM more than {s['off_lane']:g} m off its reference): {len(far)} of "
           f"{s['runs']} runs, {s['off_lane_failed']} of the {s['fell_or_left']} that fell or left; "
           f"seeds {far}")
+    onsets = s["off_lane_onsets"]
+    if onsets:
+        fast = [o for o in onsets if abs(o["com_dy"]) > 0.3]
+        failed = sum(o["failed"] for o in onsets)
+        print(f"    the CoM itself moved more than 0.3 m sideways in the second before (a stagger): "
+              f"{sum(o['failed'] for o in fast)} of the {failed} logged that fell or left, "
+              f"{sum(not o['failed'] for o in fast)} of the {len(onsets) - failed} others")
     p = s["passages"]
     total = p["straddled"] + p["other"]
     if total:

@@ -20,6 +20,7 @@ from srbd.batch_report import (
     lane_shares,
     left_walkway,
     main,
+    off_lane_onset,
     paired,
     stance_force_errors,
     unsteppable_footholds,
@@ -477,3 +478,22 @@ def test_runs_far_off_the_lane_are_the_stance_ticks_beyond_the_threshold_and_are
     assert "far off the lane (CoM more than 0.5 m off its reference): 2 of 3 runs" in capsys.readouterr().out
     with pytest.raises(ValueError, match="off_lane"):
         batch_summary([tmp_path / "a"], off_lane=0.0)
+
+
+def test_off_lane_onset_tells_a_stagger_from_a_lane_that_moved_away():
+    """A CoM moving 0.4 m/s sideways off a still lane passes 0.5 m at 2.26 s, having moved 0.4 m in the second
+    before; a lane reference leaving a still CoM at 1.2 m/s from 1.5 s passes 0.5 m at 1.92 s, having moved
+    0.504 m; a crossing in double support counts at the next stance tick; a run within 0.5 m has none."""
+    t = np.arange(301) / 100.0
+    stance = np.ones_like(t)
+    still = np.zeros_like(t)
+    stagger = off_lane_onset(t, 0.4 * np.clip(t - 1.0, 0.0, None), still, stance, 0.5)
+    assert stagger["t"] == pytest.approx(2.26) and stagger["com_dy"] == pytest.approx(0.4)
+    assert stagger["lane_dy"] == 0.0
+    lane = off_lane_onset(t, still, -1.2 * np.clip(t - 1.5, 0.0, None), stance, 0.5)
+    assert lane["t"] == pytest.approx(1.92) and lane["lane_dy"] == pytest.approx(-0.504)
+    assert lane["com_dy"] == 0.0
+    double = np.where((t > 2.0) & (t < 2.4), 0.0, 1.0)
+    assert off_lane_onset(t, 0.4 * np.clip(t - 1.0, 0.0, None), still, double, 0.5)["t"] == pytest.approx(2.4)
+    assert off_lane_onset(t, 0.4 * np.clip(t - 1.0, 0.0, None), still, stance, 0.5, off_lane=0.9) is None
+    assert off_lane_onset(t, 0.4 * np.clip(t - 1.0, 0.0, None), still, stance, 2.5)["t"] == pytest.approx(2.5)
