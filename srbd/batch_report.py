@@ -253,6 +253,9 @@ def backward_steps(touchdowns, start_time: float, behind: float = 0.3) -> list[f
     return out
 
 
+STAGGER = 0.3  # m: a CoM that moved this far sideways in the second before it was far off its lane staggered
+
+
 def off_lane_onset(t, y, y_ref, mode, start_time: float, off_lane: float = 0.5,
                    window: float = 1.0) -> dict | None:
     """How a run first came more than ``off_lane`` m off its lane (None if it never did in stance after
@@ -305,7 +308,8 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         if fell:
             fell_seeds.append(config.get("terrain_seed"))
         lateral_max = (m.get("com_position_max_abs") or [None, None])[1]  # absent: the stack never started
-        if lateral_max is not None and lateral_max > off_lane:
+        far = lateral_max is not None and lateral_max > off_lane
+        if far:
             off_lane_seeds.append(config.get("terrain_seed"))
         known = [r[8] for r in rows if r[8] is not None]  # None: no map when the foot landed
         step_all.update(on=sum(map(bool, known)), n=len(known))
@@ -328,7 +332,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
         if "x" in full:
             margins.append(capture_margins(full["t"], full["x"], rows, start))
         onset = None
-        if {"x", "xref", "mode"} <= set(full):
+        if far and {"x", "xref", "mode"} <= set(full):  # walk.json's maximum decided; the log says how
             onset = off_lane_onset(full["t"], full["x"][:, 1], full["xref"][:, 1], full["mode"], start,
                                    off_lane)
         lane_run = bool(full) and bool(stack.get("lane_offsets"))
@@ -487,9 +491,9 @@ def _print(name: str, s: dict) -> None:
           f"seeds {far}")
     onsets = s["off_lane_onsets"]
     if onsets:
-        fast = [o for o in onsets if abs(o["com_dy"]) > 0.3]
+        fast = [o for o in onsets if abs(o["com_dy"]) > STAGGER]
         failed = sum(o["failed"] for o in onsets)
-        print(f"    the CoM itself moved more than 0.3 m sideways in the second before (a stagger): "
+        print(f"    the CoM itself moved more than {STAGGER:g} m sideways in the second before (a stagger): "
               f"{sum(o['failed'] for o in fast)} of the {failed} logged that fell or left, "
               f"{sum(not o['failed'] for o in fast)} of the {len(onsets) - failed} others")
     p = s["passages"]

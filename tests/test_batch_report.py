@@ -176,11 +176,12 @@ def test_ground_truth_counts_every_foothold_and_a_foothold_beside_the_walkway_is
     assert pair["only_baseline"] == [2] and pair["only_batch"] == [] and pair["mcnemar_p"] == 1.0
 
 
-def _write_walk_json(d, seed, fell, rows, terrain="flat"):
-    """A run directory ``d`` with only a ``walk.json``: the touchdown ``rows``, a fall at 5 s if ``fell``."""
+def _write_walk_json(d, seed, fell, rows, terrain="flat", **metrics_extra):
+    """A run directory ``d`` with only a ``walk.json``: the touchdown ``rows``, a fall at 5 s if ``fell``, and
+    any further ``metrics_extra``."""
     d.mkdir(parents=True)
     metrics = {"fell": fell, "time_to_fall_s": 5.0 if fell else None, "duration_s": 20.0,
-               "touchdown_log": rows, "stack_config": {}}
+               "touchdown_log": rows, "stack_config": {}} | metrics_extra
     (d / "walk.json").write_text(json.dumps({"config": {"terrain": terrain, "terrain_seed": seed},
                                              "metrics": metrics}))
 
@@ -464,11 +465,8 @@ def test_runs_far_off_the_lane_are_the_stance_ticks_beyond_the_threshold_and_are
             x[:, 1] = y
             metrics = tracking_metrics(SimpleNamespace(log={"t": t, "mode": mode, "x": x, "xref": xref,
                                                             "mpc_solved": np.zeros(len(t))}), 0.5)
-            d = tmp_path / b / f"s{seed}"
-            _write_walk_json(d, seed, False, [])
-            record = json.loads((d / "walk.json").read_text())
-            record["metrics"]["com_position_max_abs"] = metrics["com_position_max_abs"]
-            (d / "walk.json").write_text(json.dumps(record))
+            _write_walk_json(tmp_path / b / f"s{seed}", seed, False, [],
+                             com_position_max_abs=metrics["com_position_max_abs"])
     assert batch_summary([tmp_path / "a"])["off_lane_seeds"] == [1]
     assert batch_summary([tmp_path / "a"], off_lane=0.4)["off_lane_seeds"] == [1, 2]
     result = main([str(tmp_path / "b"), "--against", str(tmp_path / "a")])
