@@ -485,13 +485,14 @@ def test_off_lane_onset_tells_a_stagger_from_a_lane_that_moved_away():
     t = np.arange(301) / 100.0
     stance = np.ones_like(t)
     still = np.zeros_like(t)
-    stagger = off_lane_onset(t, 0.4 * np.clip(t - 1.0, 0.0, None), still, stance, 0.5)
+    ramp = 0.4 * np.clip(t - 1.0, 0.0, None)  # m: the CoM leaving at 0.4 m/s from 1 s
+    stagger = off_lane_onset(t, ramp, still, stance, 0.5)
     assert stagger["t"] == pytest.approx(2.26) and stagger["com_dy"] == pytest.approx(0.4)
     assert stagger["lane_dy"] == 0.0
     lane = off_lane_onset(t, still, -1.2 * np.clip(t - 1.5, 0.0, None), stance, 0.5)
     assert lane["t"] == pytest.approx(1.92) and lane["lane_dy"] == pytest.approx(-0.504)
     assert lane["com_dy"] == 0.0
     double = np.where((t > 2.0) & (t < 2.4), 0.0, 1.0)
-    assert off_lane_onset(t, 0.4 * np.clip(t - 1.0, 0.0, None), still, double, 0.5)["t"] == pytest.approx(2.4)
-    assert off_lane_onset(t, 0.4 * np.clip(t - 1.0, 0.0, None), still, stance, 0.5, off_lane=0.9) is None
-    assert off_lane_onset(t, 0.4 * np.clip(t - 1.0, 0.0, None), still, stance, 2.5)["t"] == pytest.approx(2.5)
+    assert off_lane_onset(t, ramp, still, double, 0.5)["t"] == pytest.approx(2.4)
+    assert off_lane_onset(t, ramp, still, stance, 0.5, off_lane=0.9) is None
+    assert off_lane_onset(t, ramp, still, stance, 2.5)["t"] == pytest.approx(2.5)
