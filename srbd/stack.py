@@ -351,6 +351,7 @@ class StackConfig:
     foothold_capture: bool = False
     foothold_capture_margin: float = 0.02
     foothold_capture_radius: float = 0.0
+    foothold_capture_max_margin: float = float("inf")
     foothold_sagittal_capture: bool = False
     foothold_sagittal_margin: float = 0.05
     foothold_retries: int = 0
@@ -481,6 +482,8 @@ class StackConfig:
             raise ValueError(f"foothold_min_width must be >= 0 m, got {self.foothold_min_width}")
         if not (np.isfinite(self.foothold_capture_radius) and self.foothold_capture_radius >= 0):
             raise ValueError(f"foothold_capture_radius must be >= 0 m, got {self.foothold_capture_radius}")
+        if not self.foothold_capture_max_margin > 0:
+            raise ValueError(f"foothold_capture_max_margin must be > 0 m, got {self.foothold_capture_max_margin}")
         if not np.isfinite(self.foothold_capture_margin):
             raise ValueError(f"foothold_capture_margin must be finite (m), got "
                              f"{self.foothold_capture_margin}")
@@ -1866,12 +1869,14 @@ class ControllerStack:
             if cfg.foothold_capture and len(cands) and x is not None:
                 xi = capture_point(outward)
                 first = cands[0]
-                cands, n_ok = self._capture_first(cands, target, outward, xi, cfg.foothold_capture_margin)
+                cands, n_ok = self._capture_first(cands, target, outward, xi, cfg.foothold_capture_margin,
+                                                  cfg.foothold_capture_max_margin)
                 if n_ok == 0 and cfg.foothold_capture_radius > cfg.foothold_search_radius:
                     wider = kept_and_ranked(in_corridor(perception.footprint_candidates(
                         target[:2], yaw, cfg.foothold_footprint, radius=cfg.foothold_capture_radius)))
                     wider, n_wider = self._capture_first(wider, target, outward, xi,
-                                                         cfg.foothold_capture_margin)
+                                                         cfg.foothold_capture_margin,
+                                                         cfg.foothold_capture_max_margin)
                     if n_wider:
                         cands = wider
                 self.capture_reorders += int(np.any(cands[0] != first))
@@ -1945,13 +1950,16 @@ class ControllerStack:
         return float(s_lat + (xi0 - s_lat) * np.exp(omega * max(dt, 0.0)))
 
     @staticmethod
-    def _capture_first(cands, target, outward, xi: float, margin: float) -> tuple[np.ndarray, int]:
+    def _capture_first(cands, target, outward, xi: float, margin: float,
+                       max_margin: float = float("inf")) -> tuple[np.ndarray, int]:
         """``cands`` (C, 3) stably partitioned: first those whose margin outward of the capture point ``xi``
         (their coordinate along ``outward`` minus ``xi``) is at least the lesser of ``margin`` and the MPC
-        foothold ``target``'s, then the rest, each part in its order; and how many are in the first part."""
+        foothold ``target``'s and at most ``max_margin`` (m), then the rest, each part in its order; and how
+        many are in the first part."""
         need = min(margin, float(np.asarray(target, float)[:2] @ outward) - xi)
         # 1e-9 m: the MPC's own foothold among the candidates must not fail its own margin by a rounding
-        ok = cands[:, :2] @ outward - xi >= need - 1e-9
+        lateral = cands[:, :2] @ outward - xi
+        ok = (lateral >= need - 1e-9) & (lateral <= max_margin + 1e-9)
         return np.concatenate([cands[ok], cands[~ok]]), int(ok.sum())
 
     @staticmethod
