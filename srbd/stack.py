@@ -174,7 +174,10 @@ class StackConfig:
     ``foothold_search_radius`` lands outward of it, ``foothold_capture_radius`` (m, if larger) is searched
     for one that does; off: with a 0.3 m radius, on 160 potholes seeds 1 run fell or left the walkway
     against the defaults' 3, not established, and on seed 259 the wider search took a foothold at the
-    edge of the MPC's reach box, whose pinned re-plan failed on every other solve),
+    edge of the MPC's reach box, whose pinned re-plan failed on every other solve);
+    ``foothold_capture_max_margin`` (m, inf = no bound) keeps the candidates landing further than this
+    outward of the capture point out of the first part, so a far outward one (259's was 0.38 m) is not
+    taken before the nearest),
     ``foothold_sagittal_capture`` (perception with ``foothold_footprint``: the same along the heading; the
     whole-foot candidates at least the lesser of ``foothold_sagittal_margin`` (m) and the MPC foothold's
     margin behind the capture point predicted at touchdown come first, in their order: a foot moved to or
@@ -483,7 +486,8 @@ class StackConfig:
         if not (np.isfinite(self.foothold_capture_radius) and self.foothold_capture_radius >= 0):
             raise ValueError(f"foothold_capture_radius must be >= 0 m, got {self.foothold_capture_radius}")
         if not self.foothold_capture_max_margin > 0:
-            raise ValueError(f"foothold_capture_max_margin must be > 0 m, got {self.foothold_capture_max_margin}")
+            raise ValueError(f"foothold_capture_max_margin must be > 0 m, got "
+                             f"{self.foothold_capture_max_margin}")
         if not np.isfinite(self.foothold_capture_margin):
             raise ValueError(f"foothold_capture_margin must be finite (m), got "
                              f"{self.foothold_capture_margin}")

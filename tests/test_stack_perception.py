@@ -702,6 +702,49 @@ def test_capture_point_puts_the_foot_that_stops_the_sideways_motion_first():
         StackConfig(foothold_capture_margin=float("nan"))
 
 
+def test_capture_max_margin_keeps_the_far_outward_candidates_behind():
+    """``foothold_capture_max_margin``: in the case above with the CoM moving right at 0.5 m/s, a bound just
+    above the unbounded pin's margin outward of the capture point pins the same foot; a bound below it pins
+    the first candidate (in the nearest order, brute force) whose margin lies between the lesser of 2 cm and
+    the MPC foothold's and the bound, or the nearest when none does, as without capture (ties in distance
+    either way)."""
+    from types import SimpleNamespace
+
+    stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
+    outward = np.array([0.0, -1.0])
+    sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)
+
+    def pin(**options):
+        stack, x = _capture_case(foothold_capture=True, **options)
+        x[7] = -0.5
+        replan, pinned = _recording_replan()
+        stack._perceive_foothold(replan, "left", stance, sol, 0.0, x=x)
+        return stack, x, pinned[0]
+
+    stack, x, free = pin()
+    xi = stack.lateral_capture_point(x, stance, outward, 0.2, 9.81)
+    free_margin = float(free[:2] @ outward - xi)
+    _, _, same = pin(foothold_capture_max_margin=free_margin + 0.01)
+    np.testing.assert_allclose(same, free)
+    cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
+    cands = cands[np.argsort(np.linalg.norm(cands[:, :2] - target[:2], axis=1), kind="stable")]
+    need = min(0.02, target[:2] @ outward - xi)
+    moved = []
+    for bound in (free_margin - 0.01, 0.5 * free_margin, 0.01):
+        _, _, bounded = pin(foothold_capture_max_margin=bound)
+        margins = cands[:, :2] @ outward - xi
+        window = cands[(margins >= need) & (margins <= bound)]
+        pool = window if len(window) else cands
+        # the nearest of the pool (candidates at the same distance may come in either order)
+        assert any(np.allclose(bounded, c) for c in pool)
+        distance = np.linalg.norm(bounded[:2] - target[:2])
+        assert distance == pytest.approx(np.linalg.norm(pool[0, :2] - target[:2]))
+        moved.append(not np.allclose(bounded, free))
+    assert all(moved)  # every bound below the free pin's margin moves the pin
+    with pytest.raises(ValueError, match="foothold_capture_max_margin"):
+        StackConfig(foothold_capture_max_margin=0.0)
+
+
 def test_sagittal_capture_keeps_a_moved_foot_behind_the_capture_point():
     """``foothold_sagittal_capture``: the right foot aimed into a hole just short of its far edge, so its
     nearest whole-foot candidate lies ahead of the hole. With the CoM slow (0.2 m/s) the capture point
