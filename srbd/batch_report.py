@@ -38,7 +38,10 @@ all of them. For the batch this gives
   after the start lands outward of the lateral capture point the CoM had at that moment about the stance
   foot before it (the linear inverted pendulum on that foot's line, ``ControllerStack.lateral_capture_point``
   with no time ahead), its percentiles and the share inward of it: a foot inward of it cannot stop the CoM's
-  sideways motion, which then carries the CoM past the new stance foot;
+  sideways motion, which then carries the CoM past the new stance foot; and the runs with a foothold more
+  than ``--deep-inward`` m (0.1) inward of it (``deep_inward_seeds``), paired with ``--against`` like the
+  falls (on the region defaults' fresh potholes seeds 900-999 the two such runs were two of the three that
+  fell or left);
 - the backward steps (``backward_steps``): the footholds after the start that land more than 0.3 m behind
   the other foot's last along the course (world x), in how many runs, and in how many of the runs that fell
   or left the walkway: a foot placed at or beyond the CoM's capture point stops the CoM short of it, and
@@ -283,11 +286,15 @@ def _run_dirs(paths) -> list[Path]:
 
 
 def batch_summary(paths, rules: PassageRules = PassageRules(),
-                  events: EventRules = DEFAULT_EVENT_RULES, off_lane: float = 0.5) -> dict:
+                  events: EventRules = DEFAULT_EVENT_RULES, off_lane: float = 0.5,
+                  deep_inward: float = 0.1) -> dict:
     """The module docstring's figures for the runs under ``paths``; raises when none has a ``walk.json``.
-    ``off_lane`` (m): how far off its lane reference a run's CoM must come to count as far off the lane."""
+    ``off_lane`` (m): how far off its lane reference a run's CoM must come to count as far off the lane;
+    ``deep_inward`` (m): how far inward of the capture point a foothold must land to count as deep."""
     if not off_lane > 0:
         raise ValueError(f"off_lane must be > 0 m, got {off_lane}")
+    if not deep_inward > 0:
+        raise ValueError(f"deep_inward must be > 0 m, got {deep_inward}")
     from sim.logging import read_log
     from srbd.experiments.sweep import wilson_ci
 
@@ -298,7 +305,7 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
     moves, unloaded, force_errors, off_cells = Counter(), Counter(), [], Counter()
     ground, left_seeds, failed_seeds = Counter(), [], []
     miss, miss_off, margins = [], [], []  # m: landed minus swing target, horizontal; capture margins
-    backward, off_lane_seeds, onsets = Counter(), [], []
+    backward, off_lane_seeds, onsets, deep_seeds = Counter(), [], [], []
     for d in dirs:
         record = json.loads((d / "walk.json").read_text())
         m, config = record["metrics"], record.get("config", {})
@@ -329,8 +336,12 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
             unloaded.update(runs=1, with_one=bool(times), stances=len(times))
             force_errors.append(stance_force_errors(full["t"], full["mode"], full["force"], full["u_cmd"],
                                                     start))
+        deep = False
         if "x" in full:
             margins.append(capture_margins(full["t"], full["x"], rows, start))
+            deep = bool(np.any(margins[-1] < -deep_inward))
+            if deep:
+                deep_seeds.append(config.get("terrain_seed"))
         onset = None
         if far and {"x", "xref", "mode"} <= set(full):  # walk.json's maximum decided; the log says how
             onset = off_lane_onset(full["t"], full["x"][:, 1], full["xref"][:, 1], full["mode"], start,
@@ -391,6 +402,8 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
            "backward_steps": {k: backward[k] for k in ("steps", "runs", "failed_runs")},
            "off_lane": off_lane, "off_lane_seeds": sorted(s for s in off_lane_seeds if s is not None),
            "off_lane_failed": len(set(off_lane_seeds) & set(failed_seeds)), "off_lane_onsets": onsets,
+           "deep_inward": deep_inward, "deep_inward_seeds": sorted(s for s in deep_seeds if s is not None),
+           "deep_inward_failed": len(set(deep_seeds) & set(failed_seeds)),
            "passages": {k: passages[k] for k in ("straddled", "straddled_fall_follows", "other",
                                                  "other_fall_follows", "straddled_lane_change",
                                                  "straddled_logged", "other_lane_change", "other_logged")}}
@@ -482,6 +495,11 @@ def _print(name: str, s: dict) -> None:
         print(f"  capture margin at touchdown (outward of the CoM's lateral capture point, {c['n']} "
               f"footholds): median {100 * c['median']:.1f} cm, 1st percentile {100 * c['p1']:.1f} cm, 99th "
               f"{100 * c['p99']:.1f} cm; {100 * c['inward_fraction']:.1f} % inward of it")
+        if "deep_inward_seeds" in s:
+            deep = s["deep_inward_seeds"]
+            print(f"    a foothold more than {100 * s['deep_inward']:g} cm inward of it: {len(deep)} of "
+                  f"{s['runs']} runs, {s['deep_inward_failed']} of the {s['fell_or_left']} that fell or "
+                  f"left; seeds {deep}")
     b = s["backward_steps"]
     print(f"  backward steps (a foot landing more than 0.3 m behind the other along x): {b['steps']}, in "
           f"{b['runs']} of {s['runs']} runs, {b['failed_runs']} of the {s['fell_or_left']} that fell or left")
@@ -526,13 +544,16 @@ def main(argv=None) -> dict:
     parser.add_argument("--reach", type=float, default=PassageRules.reach, help="m, along x of a hole")
     parser.add_argument("--after", type=float, default=PassageRules.after, help="s, passage to fall")
     parser.add_argument("--off-lane", type=float, default=0.5, help="m, CoM off its lane reference")
+    parser.add_argument("--deep-inward", type=float, default=0.1,
+                        help="m, foothold inward of the capture point")
     parser.add_argument("--out", default=None, help="write the summaries as JSON here")
     args = parser.parse_args(argv)
     rules = PassageRules(args.reach, args.after)
-    result = {"batch": batch_summary(args.runs, rules, off_lane=args.off_lane)}
+    limits = {"off_lane": args.off_lane, "deep_inward": args.deep_inward}
+    result = {"batch": batch_summary(args.runs, rules, **limits)}
     _print("batch", result["batch"])
     if args.against:
-        result["baseline"] = batch_summary(args.against, rules, off_lane=args.off_lane)
+        result["baseline"] = batch_summary(args.against, rules, **limits)
         _print("baseline", result["baseline"])
         result["fisher_p"] = compare(result["batch"], result["baseline"])
         print(f"Fisher's exact test (two-sided) of the falls: p = {result['fisher_p']:.3f}")
@@ -550,6 +571,10 @@ def main(argv=None) -> dict:
             result["paired_off_lane"] = far
             print(f"  far off the lane: only the batch on {far['only_batch']}, only the baseline on "
                   f"{far['only_baseline']}; exact McNemar p = {far['mcnemar_p']:.3f}")
+            deep = paired(result["batch"], result["baseline"], "deep_inward_seeds")
+            result["paired_deep_inward"] = deep
+            print(f"  a foothold deep inward of the capture point: only the batch on {deep['only_batch']}, "
+                  f"only the baseline on {deep['only_baseline']}; exact McNemar p = {deep['mcnemar_p']:.3f}")
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=1))
     return result

@@ -421,6 +421,43 @@ def test_batch_summary_reports_the_capture_margins_of_a_logged_run(tmp_path, cap
            "15.0 cm" in capsys.readouterr().out
 
 
+def test_a_foothold_deep_inward_of_the_capture_point_marks_its_run_and_is_paired(tmp_path, capsys):
+    """The straight walk above, in which seed 2's left foot at 1.8 s lands at y = −0.12 m instead of 0.15 m:
+    about the right stance foot at y = −0.15 m, with the CoM at y = 0 at rest sideways, the capture point is
+    at 0, so that foot lands 0.12 m inward of it. It counts as deep at 0.1 m, not at 0.15 m, and is paired by
+    seed against a batch where no foot does."""
+    from sim.logging import TickLogger
+
+    t = np.arange(0.0, 3.0, 0.01)
+    x = np.zeros((len(t), 12))
+    x[:, 0], x[:, 2], x[:, 6] = 0.5 * t, 0.9, 0.5
+    for batch, inward_seed in (("a", None), ("b", 2)):
+        for seed in (1, 2):
+            rows = [[0.3 * (k + 1), "left" if k % 2 else "right", 0.15 * (k + 1), 0.15 if k % 2 else -0.15,
+                     0.0, 0.0, 0.0, 0.0, True, True] for k in range(9)]
+            if seed == inward_seed:
+                rows[5][3] = -0.12  # the left foot at 1.8 s
+            d = tmp_path / batch / f"s{seed}"
+            with TickLogger(d / "log") as log:
+                for i in range(len(t)):
+                    log.record(t=t[i], x=x[i])
+            metrics = {"fell": False, "time_to_fall_s": None, "duration_s": 3.0, "touchdown_log": rows,
+                       "stack_config": {"standing_time": 0.5, "weight_shift_time": 0.5}}
+            (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": seed},
+                                                     "metrics": metrics}))
+    b = batch_summary([tmp_path / "b"])
+    assert b["deep_inward_seeds"] == [2] and b["deep_inward_failed"] == 0
+    assert b["capture_margin"]["inward_fraction"] == pytest.approx(1 / 12)  # of the two runs' 12
+    assert batch_summary([tmp_path / "b"], deep_inward=0.15)["deep_inward_seeds"] == []
+    assert batch_summary([tmp_path / "a"])["deep_inward_seeds"] == []
+    result = main([str(tmp_path / "b"), "--against", str(tmp_path / "a")])
+    assert result["paired_deep_inward"] == {"common": 2, "only_batch": [2], "only_baseline": [],
+                                            "mcnemar_p": 1.0}
+    assert "a foothold more than 10 cm inward of it: 1 of 2 runs" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="deep_inward"):
+        batch_summary([tmp_path / "a"], deep_inward=0.0)
+
+
 def test_backward_steps_are_the_footholds_landing_behind_the_other_foot(tmp_path, capsys):
     """Footholds 0.2 m apart along x with one step 0.5 m back (x 0.7 after 1.2) and one 0.2 m back (1.2
     after 1.4): the backward step is the one 0.5 m behind the other foot's last (the 0.2 m one counts with
