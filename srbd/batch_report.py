@@ -40,8 +40,8 @@ all of them. For the batch this gives
   with no time ahead), its percentiles and the share inward of it: a foot inward of it cannot stop the CoM's
   sideways motion, which then carries the CoM past the new stance foot; and the runs with a foothold more
   than ``--deep-inward`` m (0.1) inward of it (``deep_inward_seeds``), paired with ``--against`` like the
-  falls (on the region defaults' fresh potholes seeds 900-999 the two such runs were two of the three that
-  fell or left);
+  falls (of the region defaults' 535 fresh potholes runs on seeds 490-1024, 9 had one, 7 of the 11 that
+  fell or left among them);
 - the backward steps (``backward_steps``): the footholds after the start that land more than 0.3 m behind
   the other foot's last along the course (world x), in how many runs, and in how many of the runs that fell
   or left the walkway: a foot placed at or beyond the CoM's capture point stops the CoM short of it, and
