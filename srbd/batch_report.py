@@ -336,11 +336,9 @@ def batch_summary(paths, rules: PassageRules = PassageRules(),
             unloaded.update(runs=1, with_one=bool(times), stances=len(times))
             force_errors.append(stance_force_errors(full["t"], full["mode"], full["force"], full["u_cmd"],
                                                     start))
-        deep = False
         if "x" in full:
             margins.append(capture_margins(full["t"], full["x"], rows, start))
-            deep = bool(np.any(margins[-1] < -deep_inward))
-            if deep:
+            if np.any(margins[-1] < -deep_inward):
                 deep_seeds.append(config.get("terrain_seed"))
         onset = None
         if far and {"x", "xref", "mode"} <= set(full):  # walk.json's maximum decided; the log says how

@@ -177,9 +177,10 @@ class StackConfig:
     edge of the MPC's reach box, whose pinned re-plan failed on every other solve);
     ``foothold_capture_max_margin`` (m, inf = no bound) keeps the candidates landing further than this
     outward of the capture point out of the first part, so a far outward one (259's was 0.38 m) is not
-    taken before the nearest; with 0.2 m and the 0.3 m search on fresh potholes seeds 1025-1126, 1 run fell
-    (1082) against the defaults' 2 that left the walkway, and 2 runs came far off their lane against 12,
-    paired p = 0.013; off: a fall where the defaults had none),
+    taken before the nearest; the MPC's own foothold too, so the bound also shortens the MPC's own wide
+    steps when a candidate within it is safe; with 0.2 m and the 0.3 m search on fresh potholes seeds
+    1025-1126, 1 run fell (1082) against the defaults' 2 that left the walkway, and 2 runs came far off
+    their lane against 12, paired p = 0.013; off: a fall where the defaults had none),
     ``foothold_sagittal_capture`` (perception with ``foothold_footprint``: the same along the heading; the
     whole-foot candidates at least the lesser of ``foothold_sagittal_margin`` (m) and the MPC foothold's
     margin behind the capture point predicted at touchdown come first, in their order: a foot moved to or

@@ -707,7 +707,7 @@ def test_capture_max_margin_keeps_the_far_outward_candidates_behind():
     above the unbounded pin's margin outward of the capture point pins the same foot; a bound below it pins
     the first candidate (in the nearest order, brute force) whose margin lies between the lesser of 2 cm and
     the MPC foothold's and the bound, or the nearest when none does, as without capture (ties in distance
-    either way)."""
+    either way); the MPC's own foothold beyond the bound goes behind too."""
     from types import SimpleNamespace
 
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
@@ -741,6 +741,17 @@ def test_capture_max_margin_keeps_the_far_outward_candidates_behind():
         assert distance == pytest.approx(np.linalg.norm(pool[0, :2] - target[:2]))
         moved.append(not np.allclose(bounded, free))
     assert all(moved)  # every bound below the free pin's margin moves the pin
+    # the bound holds for the MPC's own foothold too: 0.3 m outward of the capture point, it goes behind a
+    # candidate 0.1 m outward of it under a 0.2 m bound, and stays first without one
+    from srbd.stack import ControllerStack
+
+    own, inner = np.array([1.0, -0.3, 0.0]), np.array([1.0, -0.1, 0.0])
+    out, n_ok = ControllerStack._capture_first(np.stack([own, inner]), own, outward, 0.0, 0.02, 0.2)
+    np.testing.assert_array_equal(out, [inner, own])
+    assert n_ok == 1
+    out, n_ok = ControllerStack._capture_first(np.stack([own, inner]), own, outward, 0.0, 0.02)
+    np.testing.assert_array_equal(out, [own, inner])
+    assert n_ok == 2
     with pytest.raises(ValueError, match="foothold_capture_max_margin"):
         StackConfig(foothold_capture_max_margin=0.0)
 
