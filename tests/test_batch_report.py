@@ -394,25 +394,35 @@ def test_capture_margin_of_a_foothold_against_the_pendulum_about_it(yaw):
             assert carried_past == (margin < 0), (lateral, v, foot_lateral, margin)
 
 
-def test_batch_summary_reports_the_capture_margins_of_a_logged_run(tmp_path, capsys):
-    """Alternating footholds 0.15 m either side of a CoM walking straight along x at 0.9 m over the ground,
-    no lateral speed: each foot lands 0.15 m outward of the capture point; those before the start are left
-    out."""
+def _straight_walk_rows():
+    """Touchdown rows every 0.3 s from 0.3 s, right first, alternating 0.15 m either side of y = 0."""
+    return [[0.3 * (k + 1), "left" if k % 2 else "right", 0.15 * (k + 1), 0.15 if k % 2 else -0.15, 0.0,
+             0.0, 0.0, 0.0, True, True] for k in range(9)]
+
+
+def _write_straight_walk(d, seed, rows):
+    """A logged run in ``d``: the CoM walking straight along x at 0.5 m/s, 0.9 m over the ground, for 3 s,
+    the touchdown ``rows``, the stack starting at 1 s."""
     from sim.logging import TickLogger
 
     t = np.arange(0.0, 3.0, 0.01)
     x = np.zeros((len(t), 12))
     x[:, 0], x[:, 2], x[:, 6] = 0.5 * t, 0.9, 0.5
-    rows = [[0.3 * (k + 1), "left" if k % 2 else "right", 0.15 * (k + 1), 0.15 if k % 2 else -0.15, 0.0,
-             0.0, 0.0, 0.0, True, True] for k in range(9)]
-    d = tmp_path / "s1"
     with TickLogger(d / "log") as log:
         for i in range(len(t)):
             log.record(t=t[i], x=x[i])
     metrics = {"fell": False, "time_to_fall_s": None, "duration_s": 3.0, "touchdown_log": rows,
                "stack_config": {"standing_time": 0.5, "weight_shift_time": 0.5}}
-    (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": 1},
+    (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": seed},
                                              "metrics": metrics}))
+
+
+def test_batch_summary_reports_the_capture_margins_of_a_logged_run(tmp_path, capsys):
+    """Alternating footholds 0.15 m either side of a CoM walking straight along x at 0.9 m over the ground,
+    no lateral speed: each foot lands 0.15 m outward of the capture point; those before the start are left
+    out."""
+    d = tmp_path / "s1"
+    _write_straight_walk(d, 1, _straight_walk_rows())
     c = batch_summary([d])["capture_margin"]
     assert c["n"] == 6 and c["inward_fraction"] == 0.0  # the touchdowns at 1.2-2.7 s, after the start
     assert c["median"] == pytest.approx(0.15) and c["p1"] == pytest.approx(0.15)
@@ -426,25 +436,12 @@ def test_a_foothold_deep_inward_of_the_capture_point_marks_its_run_and_is_paired
     about the right stance foot at y = −0.15 m, with the CoM at y = 0 at rest sideways, the capture point is
     at 0, so that foot lands 0.12 m inward of it. It counts as deep at 0.1 m, not at 0.15 m, and is paired by
     seed against a batch where no foot does."""
-    from sim.logging import TickLogger
-
-    t = np.arange(0.0, 3.0, 0.01)
-    x = np.zeros((len(t), 12))
-    x[:, 0], x[:, 2], x[:, 6] = 0.5 * t, 0.9, 0.5
     for batch, inward_seed in (("a", None), ("b", 2)):
         for seed in (1, 2):
-            rows = [[0.3 * (k + 1), "left" if k % 2 else "right", 0.15 * (k + 1), 0.15 if k % 2 else -0.15,
-                     0.0, 0.0, 0.0, 0.0, True, True] for k in range(9)]
+            rows = _straight_walk_rows()
             if seed == inward_seed:
                 rows[5][3] = -0.12  # the left foot at 1.8 s
-            d = tmp_path / batch / f"s{seed}"
-            with TickLogger(d / "log") as log:
-                for i in range(len(t)):
-                    log.record(t=t[i], x=x[i])
-            metrics = {"fell": False, "time_to_fall_s": None, "duration_s": 3.0, "touchdown_log": rows,
-                       "stack_config": {"standing_time": 0.5, "weight_shift_time": 0.5}}
-            (d / "walk.json").write_text(json.dumps({"config": {"terrain": "flat", "terrain_seed": seed},
-                                                     "metrics": metrics}))
+            _write_straight_walk(tmp_path / batch / f"s{seed}", seed, rows)
     b = batch_summary([tmp_path / "b"])
     assert b["deep_inward_seeds"] == [2] and b["deep_inward_failed"] == 0
     assert b["capture_margin"]["inward_fraction"] == pytest.approx(1 / 12)  # of the two runs' 12

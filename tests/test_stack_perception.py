@@ -661,6 +661,12 @@ def _capture_case(**options):
     return stack, x
 
 
+def _nearest_candidates(stack, target):
+    """The whole-foot candidates (0.12 m, within 0.4 m) of ``target`` in the nearest order, by brute force."""
+    cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
+    return cands[np.argsort(np.linalg.norm(cands[:, :2] - target[:2], axis=1), kind="stable")]
+
+
 def test_capture_point_puts_the_foot_that_stops_the_sideways_motion_first():
     """``foothold_capture``: the right foot aimed into a hole beside the left stance foot, whose nearest
     whole-foot candidate lies beside the stance foot's line. With the CoM swaying towards the stance foot
@@ -691,8 +697,7 @@ def test_capture_point_puts_the_foot_that_stops_the_sideways_motion_first():
                          rtol=1e-10, atol=1e-12)
         xi = -(path.y[0, -1] + path.y[1, -1] / omega)  # along outward (-y)
         assert stack.lateral_capture_point(x, stance, outward, 0.2, 9.81) == pytest.approx(xi, abs=1e-6)
-        cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
-        cands = cands[np.argsort(np.linalg.norm(cands[:, :2] - target[:2], axis=1), kind="stable")]
+        cands = _nearest_candidates(stack, target)
         need = min(0.02, target[:2] @ outward - xi)
         first_ok = next(c for c in cands if c[:2] @ outward - xi >= need)
         np.testing.assert_allclose(pinned[vy], first_ok)
@@ -726,8 +731,7 @@ def test_capture_max_margin_keeps_the_far_outward_candidates_behind():
     free_margin = float(free[:2] @ outward - xi)
     _, _, same = pin(foothold_capture_max_margin=free_margin + 0.01)
     np.testing.assert_allclose(same, free)
-    cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
-    cands = cands[np.argsort(np.linalg.norm(cands[:, :2] - target[:2], axis=1), kind="stable")]
+    cands = _nearest_candidates(stack, target)
     need = min(0.02, target[:2] @ outward - xi)
     moved = []
     for bound in (free_margin - 0.01, 0.5 * free_margin, 0.01):
@@ -780,8 +784,7 @@ def test_sagittal_capture_keeps_a_moved_foot_behind_the_capture_point():
         xi = path.y[0, -1] + path.y[1, -1] / omega  # along the heading (+x)
         assert -stack.lateral_capture_point(x, stance, np.array([-1.0, 0.0]), 0.2, 9.81) == pytest.approx(
             xi, abs=1e-6)
-        cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
-        cands = cands[np.argsort(np.linalg.norm(cands[:, :2] - target[:2], axis=1), kind="stable")]
+        cands = _nearest_candidates(stack, target)
         assert cands[0, 0] > 0.725  # the nearest: ahead of the hole
         need = min(0.05, xi - target[0])
         first_ok = next(c for c in cands if xi - c[0] >= need)
