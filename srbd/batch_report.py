@@ -561,18 +561,14 @@ def main(argv=None) -> dict:
             print(f"paired by seed ({pair['common']} seeds in both): only the batch falls on "
                   f"{pair['only_batch']}, only the baseline on {pair['only_baseline']}; exact McNemar "
                   f"p = {pair['mcnemar_p']:.3f}")
-            left = paired(result["batch"], result["baseline"], "fell_or_left_seeds")
-            result["paired_fell_or_left"] = left
-            print(f"  fell or left the walkway: only the batch on {left['only_batch']}, only the baseline on "
-                  f"{left['only_baseline']}; exact McNemar p = {left['mcnemar_p']:.3f}")
-            far = paired(result["batch"], result["baseline"], "off_lane_seeds")
-            result["paired_off_lane"] = far
-            print(f"  far off the lane: only the batch on {far['only_batch']}, only the baseline on "
-                  f"{far['only_baseline']}; exact McNemar p = {far['mcnemar_p']:.3f}")
-            deep = paired(result["batch"], result["baseline"], "deep_inward_seeds")
-            result["paired_deep_inward"] = deep
-            print(f"  a foothold deep inward of the capture point: only the batch on {deep['only_batch']}, "
-                  f"only the baseline on {deep['only_baseline']}; exact McNemar p = {deep['mcnemar_p']:.3f}")
+            for name, outcome, label in (("fell_or_left", "fell_or_left_seeds", "fell or left the walkway"),
+                                         ("off_lane", "off_lane_seeds", "far off the lane"),
+                                         ("deep_inward", "deep_inward_seeds",
+                                          "a foothold deep inward of the capture point")):
+                other = paired(result["batch"], result["baseline"], outcome)
+                result["paired_" + name] = other
+                print(f"  {label}: only the batch on {other['only_batch']}, only the baseline on "
+                      f"{other['only_baseline']}; exact McNemar p = {other['mcnemar_p']:.3f}")
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=1))
     return result
