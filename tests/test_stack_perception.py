@@ -733,10 +733,10 @@ def test_capture_max_margin_keeps_the_far_outward_candidates_behind():
     np.testing.assert_allclose(same, free)
     cands = _nearest_candidates(stack, target)
     need = min(0.02, target[:2] @ outward - xi)
+    margins = cands[:, :2] @ outward - xi
     moved = []
     for bound in (free_margin - 0.01, 0.5 * free_margin, 0.01):
         _, _, bounded = pin(foothold_capture_max_margin=bound)
-        margins = cands[:, :2] @ outward - xi
         window = cands[(margins >= need) & (margins <= bound)]
         pool = window if len(window) else cands
         # the nearest of the pool (candidates at the same distance may come in either order)
