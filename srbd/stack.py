@@ -180,7 +180,12 @@ class StackConfig:
     taken before the nearest; the MPC's own foothold too, so the bound also shortens the MPC's own wide
     steps when a candidate within it is safe; with 0.2 m and the 0.3 m search on fresh potholes seeds
     1025-1126, 1 run fell (1082) against the defaults' 2 that left the walkway, and 2 runs came far off
-    their lane against 12, paired p = 0.013; off: a fall where the defaults had none),
+    their lane against 12, paired p = 0.013; off: a fall where the defaults had none; on 1082 the
+    whole-foot candidates nearest a left foothold aimed into a hole lay 0.20-0.22 m outward, just past the
+    bound, so a candidate 15 cm shorter was pinned for 2 cm less width, the CoM passed the foot at touchdown
+    and ran forward at 1.2 m/s), ``foothold_capture_bound_nearest`` (false: the first candidate in their
+    order, the one taken without capture, is not held to the bound, which then only keeps the search from
+    going further outward than it),
     ``foothold_sagittal_capture`` (perception with ``foothold_footprint``: the same along the heading; the
     whole-foot candidates at least the lesser of ``foothold_sagittal_margin`` (m) and the MPC foothold's
     margin behind the capture point predicted at touchdown come first, in their order: a foot moved to or
@@ -358,6 +363,7 @@ class StackConfig:
     foothold_capture_margin: float = 0.02
     foothold_capture_radius: float = 0.0
     foothold_capture_max_margin: float = float("inf")
+    foothold_capture_bound_nearest: bool = True
     foothold_sagittal_capture: bool = False
     foothold_sagittal_margin: float = 0.05
     foothold_retries: int = 0
@@ -1877,13 +1883,15 @@ class ControllerStack:
                 xi = capture_point(outward)
                 first = cands[0]
                 cands, n_ok = self._capture_first(cands, target, outward, xi, cfg.foothold_capture_margin,
-                                                  cfg.foothold_capture_max_margin)
+                                                  cfg.foothold_capture_max_margin,
+                                                  cfg.foothold_capture_bound_nearest)
                 if n_ok == 0 and cfg.foothold_capture_radius > cfg.foothold_search_radius:
                     wider = kept_and_ranked(in_corridor(perception.footprint_candidates(
                         target[:2], yaw, cfg.foothold_footprint, radius=cfg.foothold_capture_radius)))
                     wider, n_wider = self._capture_first(wider, target, outward, xi,
                                                          cfg.foothold_capture_margin,
-                                                         cfg.foothold_capture_max_margin)
+                                                         cfg.foothold_capture_max_margin,
+                                                         cfg.foothold_capture_bound_nearest)
                     if n_wider:
                         cands = wider
                 self.capture_reorders += int(np.any(cands[0] != first))
@@ -1958,15 +1966,20 @@ class ControllerStack:
 
     @staticmethod
     def _capture_first(cands, target, outward, xi: float, margin: float,
-                       max_margin: float = float("inf")) -> tuple[np.ndarray, int]:
+                       max_margin: float = float("inf"),
+                       bound_nearest: bool = True) -> tuple[np.ndarray, int]:
         """``cands`` (C, 3) stably partitioned: first those whose margin outward of the capture point ``xi``
         (their coordinate along ``outward`` minus ``xi``) is at least the lesser of ``margin`` and the MPC
-        foothold ``target``'s and at most ``max_margin`` (m), then the rest, each part in its order; and how
-        many are in the first part."""
+        foothold ``target``'s and at most ``max_margin`` (m; with ``bound_nearest`` false the first of
+        ``cands`` is not held to the bound), then the rest, each part in its order; and how many are in the
+        first part."""
         need = min(margin, float(np.asarray(target, float)[:2] @ outward) - xi)
         # 1e-9 m: the MPC's own foothold among the candidates must not fail its own margin by a rounding
         lateral = cands[:, :2] @ outward - xi
-        ok = (lateral >= need - 1e-9) & (lateral <= max_margin + 1e-9)
+        within = lateral <= max_margin + 1e-9
+        if not bound_nearest:
+            within[:1] = True
+        ok = (lateral >= need - 1e-9) & within
         return np.concatenate([cands[ok], cands[~ok]]), int(ok.sum())
 
     @staticmethod

@@ -712,7 +712,8 @@ def test_capture_max_margin_keeps_the_far_outward_candidates_behind():
     above the unbounded pin's margin outward of the capture point pins the same foot; a bound below it pins
     the first candidate (in the nearest order, brute force) whose margin lies between the lesser of 2 cm and
     the MPC foothold's and the bound, or the nearest when none does, as without capture (ties in distance
-    either way); the MPC's own foothold beyond the bound goes behind too."""
+    either way); the MPC's own foothold beyond the bound goes behind too, and with
+    ``foothold_capture_bound_nearest`` false only the candidates after the first do."""
     from types import SimpleNamespace
 
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
@@ -756,6 +757,19 @@ def test_capture_max_margin_keeps_the_far_outward_candidates_behind():
     out, n_ok = ControllerStack._capture_first(np.stack([own, inner]), own, outward, 0.0, 0.02)
     np.testing.assert_array_equal(out, [own, inner])
     assert n_ok == 2
+    # with bound_nearest false the first candidate (the one taken without capture) is not held to the
+    # bound, the others still are: a moved one 0.3 m outward goes behind, first or not, a first one
+    # inward of the capture point still goes behind
+    wide, inward = own + np.array([0.02, -0.01, 0.0]), np.array([1.0, 0.05, 0.0])
+    for first in (own, wide):
+        out, n_ok = ControllerStack._capture_first(np.stack([first, inner, own + [0.0, -0.05, 0.0]]), own,
+                                                   outward, 0.0, 0.02, 0.2, bound_nearest=False)
+        np.testing.assert_array_equal(out, [first, inner, own + [0.0, -0.05, 0.0]])
+        assert n_ok == 2
+    out, n_ok = ControllerStack._capture_first(np.stack([inward, own, inner]), inner, outward, 0.0, 0.02, 0.2,
+                                               bound_nearest=False)
+    np.testing.assert_array_equal(out, [inner, inward, own])
+    assert n_ok == 1
     with pytest.raises(ValueError, match="foothold_capture_max_margin"):
         StackConfig(foothold_capture_max_margin=0.0)
 
