@@ -127,12 +127,24 @@ WALK_RESIDUALS = "residual_use=offset,mpc__residual_rows=p;pdot,offset_at_switch
 # 0.50, not established); over 272 paired seeds 7 against 10 and 35 off against 82. Steps and stairs:
 # touchdown for touchdown the same (it never fires there). Add foothold_fallback=cell to reproduce the
 # earlier defaults.
+# A foothold moved out of a hole goes first to the whole-foot candidates landing outward of the lateral
+# capture point predicted at touchdown (foothold_capture, searching 0.3 m for one when none within the 0.2 m
+# does), at most 0.2 m outward of it unless it is the nearest candidate (the one taken without capture): a
+# foot landing inward of the capture point cannot stop the CoM's sideways motion. On fresh potholes seeds
+# 1127-1214, judged by a rule set before the runs (fell or left at most half the defaults' and fewer, falls
+# no more): 1 of 88 fell or left the walkway (1189, a fall) against 3 (1130 and 1201 left, 1170 fell), 3 of
+# 4,976 footholds off steppable cells against 13 of 4,998, 1 run far off its lane against 6 (forty-first
+# session, the Zen 5 machine type; paired 1 against 3, McNemar p = 0.63, not established). Steps the same
+# to 2 mm; stairs 8.64 m against 8.24 m, every foothold steppable and level. Add foothold_capture=false to
+# reproduce the earlier defaults.
 WALK_TERRAIN = ("mpc__height_ramp=0.3,foothold_height_at_target=true,swing_step_profile=true,"
                 "foothold_footprint=0.12,mpc__q_diag=0;50;200;200;200;100;20;20;10;10;10;10,"
                 "lane_offsets=0;0.15;-0.15;0.3;-0.3;0.45;-0.45,lateral_error_limit=0.1,"
                 "perception_map_extent=2.4;2.0,perception_map_offset=0.4;0,lane_lookahead=1.5,w_force=0.01,"
                 "osc_friction=0.9,mpc__fz_min=100,swing_target_from_map=true,"
-                "foothold_inward_weight=2,foothold_outward_weight=2,foothold_fallback=region")
+                "foothold_inward_weight=2,foothold_outward_weight=2,foothold_fallback=region,"
+                "foothold_capture=true,foothold_capture_radius=0.3,foothold_capture_max_margin=0.2,"
+                "foothold_capture_bound_nearest=false")
 # Lanes judged on the terrain's hazard cells (not on ~steppable, whose eroded map edge made the outer lanes
 # look blocked), 12 cm clear (the old 6 cm plus the 6 cm foot disc ~steppable included), switching only for a
 # lane 0.2 m clearer (a step edge crosses every lane): the principled variant. Over potholes seeds 0-19 it

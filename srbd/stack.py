@@ -185,7 +185,9 @@ class StackConfig:
     bound, so a candidate 15 cm shorter was pinned for 2 cm less width, the CoM passed the foot at touchdown
     and ran forward at 1.2 m/s), ``foothold_capture_bound_nearest`` (false: the first candidate in their
     order, the one taken without capture, is not held to the bound, which then only keeps the search from
-    going further outward than it),
+    going further outward than it; with the 0.2 m bound and the 0.3 m search a terrain default in
+    ``WALK_TERRAIN`` since the forty-first session: on fresh potholes seeds 1127-1214 1 run fell or left
+    against 3, paired p = 0.63),
     ``foothold_sagittal_capture`` (perception with ``foothold_footprint``: the same along the heading; the
     whole-foot candidates at least the lesser of ``foothold_sagittal_margin`` (m) and the MPC foothold's
     margin behind the capture point predicted at touchdown come first, in their order: a foot moved to or
