@@ -172,7 +172,8 @@ class StackConfig:
     linear inverted pendulum's about the stance foot's line: ξ(t) = s + (ξ₀ − s) e^{ω t}, ξ₀ = p + v/ω,
     ω = √(g / (z − z_s)), from the measured CoM over the plan's time to touchdown; when none within
     ``foothold_search_radius`` lands outward of it, ``foothold_capture_radius`` (m, if larger) is searched
-    for one that does; off: with a 0.3 m radius, on 160 potholes seeds 1 run fell or left the walkway
+    for one that does; off here, a terrain default with the bound below since the forty-first session;
+    alone with a 0.3 m radius, on 160 potholes seeds 1 run fell or left the walkway
     against the defaults' 3, not established, and on seed 259 the wider search took a foothold at the
     edge of the MPC's reach box, whose pinned re-plan failed on every other solve);
     ``foothold_capture_max_margin`` (m, inf = no bound) keeps the candidates landing further than this

@@ -758,8 +758,8 @@ def test_capture_max_margin_keeps_the_far_outward_candidates_behind():
     np.testing.assert_array_equal(out, [own, inner])
     assert n_ok == 2
     # with bound_nearest false the first candidate (the one taken without capture) is not held to the
-    # bound, the others still are: a moved one 0.3 m outward goes behind, first or not, a first one
-    # inward of the capture point still goes behind
+    # bound, 0.3 m outward, the MPC's own or a moved one; the others still are (one 0.35 m outward goes
+    # behind), and a first one inward of the capture point still goes behind
     wide, inward = own + np.array([0.02, -0.01, 0.0]), np.array([1.0, 0.05, 0.0])
     for first in (own, wide):
         out, n_ok = ControllerStack._capture_first(np.stack([first, inner, own + [0.0, -0.05, 0.0]]), own,
