@@ -1884,17 +1884,18 @@ class ControllerStack:
                 self.sagittal_reorders += int(np.any(cands[0] != first))
             if cfg.foothold_capture and len(cands) and x is not None:
                 xi = capture_point(outward)
+
+                def capture_first(c):
+                    return self._capture_first(c, target, outward, xi, cfg.foothold_capture_margin,
+                                               cfg.foothold_capture_max_margin,
+                                               cfg.foothold_capture_bound_nearest)
+
                 first = cands[0]
-                cands, n_ok = self._capture_first(cands, target, outward, xi, cfg.foothold_capture_margin,
-                                                  cfg.foothold_capture_max_margin,
-                                                  cfg.foothold_capture_bound_nearest)
+                cands, n_ok = capture_first(cands)
                 if n_ok == 0 and cfg.foothold_capture_radius > cfg.foothold_search_radius:
                     wider = kept_and_ranked(in_corridor(perception.footprint_candidates(
                         target[:2], yaw, cfg.foothold_footprint, radius=cfg.foothold_capture_radius)))
-                    wider, n_wider = self._capture_first(wider, target, outward, xi,
-                                                         cfg.foothold_capture_margin,
-                                                         cfg.foothold_capture_max_margin,
-                                                         cfg.foothold_capture_bound_nearest)
+                    wider, n_wider = capture_first(wider)
                     if n_wider:
                         cands = wider
                 self.capture_reorders += int(np.any(cands[0] != first))
