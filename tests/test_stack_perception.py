@@ -760,11 +760,12 @@ def test_capture_max_margin_keeps_the_far_outward_candidates_behind():
     # with bound_nearest false the first candidate (the one taken without capture) is not held to the
     # bound, 0.3 m outward, the MPC's own or a moved one; the others still are (one 0.35 m outward goes
     # behind), and a first one inward of the capture point still goes behind
-    wide, inward = own + np.array([0.02, -0.01, 0.0]), np.array([1.0, 0.05, 0.0])
+    wide, beyond = own + np.array([0.02, -0.01, 0.0]), own + np.array([0.0, -0.05, 0.0])
+    inward = np.array([1.0, 0.05, 0.0])
     for first in (own, wide):
-        out, n_ok = ControllerStack._capture_first(np.stack([first, inner, own + [0.0, -0.05, 0.0]]), own,
-                                                   outward, 0.0, 0.02, 0.2, bound_nearest=False)
-        np.testing.assert_array_equal(out, [first, inner, own + [0.0, -0.05, 0.0]])
+        out, n_ok = ControllerStack._capture_first(np.stack([first, inner, beyond]), own, outward, 0.0, 0.02,
+                                                   0.2, bound_nearest=False)
+        np.testing.assert_array_equal(out, [first, inner, beyond])
         assert n_ok == 2
     out, n_ok = ControllerStack._capture_first(np.stack([inward, own, inner]), inner, outward, 0.0, 0.02, 0.2,
                                                bound_nearest=False)
