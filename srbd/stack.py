@@ -188,7 +188,15 @@ class StackConfig:
     order, the one taken without capture, is not held to the bound, which then only keeps the search from
     going further outward than it; with the 0.2 m bound and the 0.3 m search a terrain default in
     ``WALK_TERRAIN`` since the forty-first session: on fresh potholes seeds 1127-1214 1 run fell or left
-    against 3, paired p = 0.63),
+    against 3, paired p = 0.63), ``foothold_capture_max_along`` (m, inf = no bound: a candidate further
+    than this along the heading, either way, from the MPC's foothold is not put first, so the wider capture
+    search widens the step, not lengthens it; on potholes seed 1215 the 0.3 m search put a right foot 0.30 m
+    ahead of a foothold in a hole, 0.48 m ahead of the stance foot, the CoM stopped short of it, the next
+    left step went 0.9 m back, and the robot staggered off the walkway and fell; off: with 0.2 m, on 17
+    development seeds 9 fell or left against the default's 4), ``foothold_capture_wider_sagittal`` (the
+    wider capture search only among the feet behind the capture point along the heading by the lesser of
+    ``foothold_sagittal_margin`` and the MPC foothold's margin, the rule of ``foothold_sagittal_capture``;
+    off: on the same 17 seeds 4 fell or left against 4, 1215 walks, 578 leaves),
     ``foothold_sagittal_capture`` (perception with ``foothold_footprint``: the same along the heading; the
     whole-foot candidates at least the lesser of ``foothold_sagittal_margin`` (m) and the MPC foothold's
     margin behind the capture point predicted at touchdown come first, in their order: a foot moved to or
@@ -367,6 +375,8 @@ class StackConfig:
     foothold_capture_radius: float = 0.0
     foothold_capture_max_margin: float = float("inf")
     foothold_capture_bound_nearest: bool = True
+    foothold_capture_max_along: float = float("inf")
+    foothold_capture_wider_sagittal: bool = False
     foothold_sagittal_capture: bool = False
     foothold_sagittal_margin: float = 0.05
     foothold_retries: int = 0
@@ -500,6 +510,9 @@ class StackConfig:
         if not self.foothold_capture_max_margin > 0:
             raise ValueError(f"foothold_capture_max_margin must be > 0 m, got "
                              f"{self.foothold_capture_max_margin}")
+        if not self.foothold_capture_max_along > 0:
+            raise ValueError(f"foothold_capture_max_along must be > 0 m, got "
+                             f"{self.foothold_capture_max_along}")
         if not np.isfinite(self.foothold_capture_margin):
             raise ValueError(f"foothold_capture_margin must be finite (m), got "
                              f"{self.foothold_capture_margin}")
@@ -1888,13 +1901,20 @@ class ControllerStack:
                 def capture_first(c):
                     return self._capture_first(c, target, outward, xi, cfg.foothold_capture_margin,
                                                cfg.foothold_capture_max_margin,
-                                               cfg.foothold_capture_bound_nearest)
+                                               cfg.foothold_capture_bound_nearest,
+                                               cfg.foothold_capture_max_along)
 
                 first = cands[0]
                 cands, n_ok = capture_first(cands)
                 if n_ok == 0 and cfg.foothold_capture_radius > cfg.foothold_search_radius:
                     wider = kept_and_ranked(in_corridor(perception.footprint_candidates(
                         target[:2], yaw, cfg.foothold_footprint, radius=cfg.foothold_capture_radius)))
+                    if cfg.foothold_capture_wider_sagittal and len(wider):
+                        # the wider search only among feet behind the capture point along the heading
+                        backward = -np.array([np.cos(yaw), np.sin(yaw)])
+                        wider, n_behind = self._capture_first(
+                            wider, target, backward, capture_point(backward), cfg.foothold_sagittal_margin)
+                        wider = wider[:n_behind]
                     wider, n_wider = capture_first(wider)
                     if n_wider:
                         cands = wider
@@ -1971,19 +1991,23 @@ class ControllerStack:
     @staticmethod
     def _capture_first(cands, target, outward, xi: float, margin: float,
                        max_margin: float = float("inf"),
-                       bound_nearest: bool = True) -> tuple[np.ndarray, int]:
+                       bound_nearest: bool = True,
+                       max_along: float = float("inf")) -> tuple[np.ndarray, int]:
         """``cands`` (C, 3) stably partitioned: first those whose margin outward of the capture point ``xi``
         (their coordinate along ``outward`` minus ``xi``) is at least the lesser of ``margin`` and the MPC
         foothold ``target``'s and at most ``max_margin`` (m; with ``bound_nearest`` false the first of
-        ``cands`` is not held to the bound), then the rest, each part in its order; and how many are in the
-        first part."""
+        ``cands`` is not held to the bound), and which lie at most ``max_along`` (m) from ``target`` across
+        ``outward`` (along the heading, either way), then the rest, each part in its order; and how many are
+        in the first part."""
         need = min(margin, float(np.asarray(target, float)[:2] @ outward) - xi)
         # 1e-9 m: the MPC's own foothold among the candidates must not fail its own margin by a rounding
         lateral = cands[:, :2] @ outward - xi
         within = lateral <= max_margin + 1e-9
         if not bound_nearest:
             within[:1] = True
-        ok = (lateral >= need - 1e-9) & within
+        across = np.array([outward[1], -outward[0]], float)  # the heading, up to its sign
+        along = np.abs((cands[:, :2] - np.asarray(target, float)[:2]) @ across)
+        ok = (lateral >= need - 1e-9) & within & (along <= max_along + 1e-9)
         return np.concatenate([cands[ok], cands[~ok]]), int(ok.sum())
 
     @staticmethod

@@ -775,6 +775,104 @@ def test_capture_max_margin_keeps_the_far_outward_candidates_behind():
         StackConfig(foothold_capture_max_margin=0.0)
 
 
+
+def test_capture_max_along_keeps_the_far_ahead_or_behind_candidates_behind():
+    """``foothold_capture_max_along``: the right foot aimed near the hole's far edge, so its nearest
+    whole-foot candidate lies ahead of the hole, with the CoM swaying towards the stance foot (0.3 m/s). A
+    bound on the distance along the heading from the MPC's foothold at or above the unbounded pin's pins the
+    same foot; a bound below it pins the first candidate (in the nearest order, brute force) whose margin
+    outward of the capture point is at least the lesser of 2 cm and the MPC foothold's and which lies within
+    the bound along the heading, or the nearest when none does. On a turned heading the bound holds ahead
+    and behind alike and not across it."""
+    from types import SimpleNamespace
+
+    from srbd.stack import ControllerStack
+
+    stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.72, -0.10, 0.0])
+    outward = np.array([0.0, -1.0])
+    sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)
+
+    def pin(**options):
+        stack, x = _capture_case(foothold_capture=True, **options)
+        x[7] = 0.3
+        replan, pinned = _recording_replan()
+        stack._perceive_foothold(replan, "left", stance, sol, 0.0, x=x)
+        return stack, x, pinned[0]
+
+    stack, x, free = pin()
+    xi = stack.lateral_capture_point(x, stance, outward, 0.2, 9.81)
+    free_along = abs(free[0] - target[0])
+    assert free_along > 0.05  # the unbounded pin moved the foot along the heading too
+    _, _, same = pin(foothold_capture_max_along=free_along + 1e-6)
+    np.testing.assert_allclose(same, free)
+    cands = _nearest_candidates(stack, target)
+    need = min(0.02, target[:2] @ outward - xi)
+    ok = (cands[:, :2] @ outward - xi >= need)
+    for bound in (free_along - 0.01, 0.5 * free_along, 0.01):
+        _, _, bounded = pin(foothold_capture_max_along=bound)
+        window = cands[ok & (np.abs(cands[:, 0] - target[0]) <= bound)]
+        pool = window if len(window) else cands
+        assert any(np.allclose(bounded, c) for c in pool)
+        assert np.linalg.norm(bounded[:2] - target[:2]) == pytest.approx(
+            np.linalg.norm(pool[0, :2] - target[:2]))
+        assert not np.allclose(bounded, free)
+    # a heading turned 0.7 rad: 0.25 m ahead and 0.25 m behind go behind a 0.2 m bound, 0.3 m across does not
+    yaw = 0.7
+    heading, side = np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)])
+    own = np.array([1.0, 2.0, 0.0])
+    ahead, behind, across = (np.r_[own[:2] + d, 0.0] for d in (0.25 * heading, -0.25 * heading, 0.3 * side))
+    out, n_ok = ControllerStack._capture_first(np.stack([ahead, behind, across]), own, side, 0.0, 0.02,
+                                               max_along=0.2)
+    np.testing.assert_array_equal(out, [across, ahead, behind])
+    assert n_ok == 1
+    with pytest.raises(ValueError, match="foothold_capture_max_along"):
+        StackConfig(foothold_capture_max_along=0.0)
+
+
+def test_capture_wider_sagittal_searches_only_behind_the_capture_point():
+    """``foothold_capture_wider_sagittal``: the right foot aimed into the hole with the CoM moving right (and
+    forward at 0.3 m/s); within the 0.23 m search only feet inward of the capture point fit, so the 0.4 m
+    capture search runs. Ranked with both lateral weights 2 (as ``WALK_TERRAIN``), off it pins a foot ahead
+    of the hole, beyond the capture point along the heading; on it pins the first candidate (in that ranking,
+    brute force) both outward of the lateral capture point by the lesser of 2 cm and the MPC foothold's
+    margin and behind the sagittal one by the lesser of 5 cm and the MPC foothold's."""
+    from types import SimpleNamespace
+
+    from srbd.stack import ControllerStack
+
+    stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.68, -0.08, 0.0])
+    outward, backward = np.array([0.0, -1.0]), np.array([-1.0, 0.0])
+    sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)
+
+    def pin(wider_sagittal):
+        stack = ControllerStack(StackConfig(
+            perception=True, foothold_footprint=0.12, foothold_search_radius=0.23, foothold_capture=True,
+            foothold_capture_radius=0.4, foothold_inward_weight=2.0, foothold_outward_weight=2.0,
+            foothold_capture_wider_sagittal=wider_sagittal))
+        _publish_hole(stack.perception.planner, -0.1)
+        x = np.zeros(12)
+        x[:3], x[6:8] = [0.35, 0.10, 0.9], [0.3, -0.2]
+        replan, pinned = _recording_replan()
+        stack._perceive_foothold(replan, "left", stance, sol, 0.0, x=x)
+        return stack, x, pinned[0]
+
+    stack, x, off = pin(False)
+    xi = stack.lateral_capture_point(x, stance, outward, 0.2, 9.81)
+    xs = stack.lateral_capture_point(x, stance, backward, 0.2, 9.81)  # along backward
+    assert np.linalg.norm(off[:2] - target[:2]) > 0.23  # from the wider search
+    assert off[:2] @ backward - xs < 0  # ahead of the sagittal capture point
+    _, _, on = pin(True)
+    cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
+    d = cands[:, :2] - target[:2]
+    cands = cands[np.argsort(np.hypot(d[:, 0], 2.0 * d[:, 1]), kind="stable")]
+    lateral_ok = cands[:, :2] @ outward - xi >= min(0.02, target[:2] @ outward - xi) - 1e-9
+    behind_ok = cands[:, :2] @ backward - xs >= min(0.05, target[:2] @ backward - xs) - 1e-9
+    first = cands[lateral_ok & behind_ok][0]
+    assert np.linalg.norm(on[:2] - target[:2]) > 0.23 and not np.allclose(on, off)
+    assert np.hypot(*((on - target)[:2] * [1.0, 2.0])) == pytest.approx(
+        np.hypot(*((first - target)[:2] * [1.0, 2.0])))
+    assert on[:2] @ backward - xs >= min(0.05, target[:2] @ backward - xs) - 1e-9
+
 def test_sagittal_capture_keeps_a_moved_foot_behind_the_capture_point():
     """``foothold_sagittal_capture``: the right foot aimed into a hole just short of its far edge, so its
     nearest whole-foot candidate lies ahead of the hole. With the CoM slow (0.2 m/s) the capture point
