@@ -196,7 +196,9 @@ class StackConfig:
     development seeds 9 fell or left against the default's 4), ``foothold_capture_wider_sagittal`` (the
     wider capture search only among the feet behind the capture point along the heading by the lesser of
     ``foothold_sagittal_margin`` and the MPC foothold's margin, the rule of ``foothold_sagittal_capture``;
-    off: on the same 17 seeds 4 fell or left against 4, 1215 walks, 578 leaves),
+    off: on the same 17 seeds 4 fell or left against 4, 1215 walks, 578 leaves; with
+    ``foothold_sagittal_capture`` as well 2 of 18 development seeds against 5, then on fresh potholes seeds
+    1305-1350 0 of 46 against 0, backward steps 8 against 22, 3 footholds off steppable cells against 0),
     ``foothold_sagittal_capture`` (perception with ``foothold_footprint``: the same along the heading; the
     whole-foot candidates at least the lesser of ``foothold_sagittal_margin`` (m) and the MPC foothold's
     margin behind the capture point predicted at touchdown come first, in their order: a foot moved to or
