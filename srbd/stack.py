@@ -1871,8 +1871,9 @@ class ControllerStack:
                 cands = in_corridor(perception.footprint_candidates(
                     target[:2], yaw, cfg.foothold_fallback_footprint,
                     radius=max(cfg.foothold_search_radius, cfg.foothold_fallback_radius), half_width=0.0))
-            # across the heading, towards the swing foot's side
+            # across the heading, towards the swing foot's side; and against the heading
             outward = np.array([-np.sin(yaw), np.cos(yaw)]) * (1.0 if mode == "right" else -1.0)
+            backward = -np.array([np.cos(yaw), np.sin(yaw)])
 
             def kept_and_ranked(c):  # the min-width side rule, then the lateral ranking
                 if cfg.foothold_min_width > 0 and len(c):
@@ -1892,7 +1893,6 @@ class ControllerStack:
             if cfg.foothold_sagittal_capture and len(cands) and x is not None:
                 # behind the capture point along the heading first: a foot landing at or beyond it stops the
                 # CoM short of the foot, and the next step then has to go backwards
-                backward = -np.array([np.cos(yaw), np.sin(yaw)])
                 first = cands[0]
                 cands, _ = self._capture_first(cands, target, backward, capture_point(backward),
                                                cfg.foothold_sagittal_margin)
@@ -1913,7 +1913,6 @@ class ControllerStack:
                         target[:2], yaw, cfg.foothold_footprint, radius=cfg.foothold_capture_radius)))
                     if cfg.foothold_capture_wider_sagittal and len(wider):
                         # the wider search only among feet behind the capture point along the heading
-                        backward = -np.array([np.cos(yaw), np.sin(yaw)])
                         wider, n_behind = self._capture_first(
                             wider, target, backward, capture_point(backward), cfg.foothold_sagittal_margin)
                         wider = wider[:n_behind]
@@ -2001,15 +2000,17 @@ class ControllerStack:
         ``cands`` is not held to the bound), and which lie at most ``max_along`` (m) from ``target`` across
         ``outward`` (along the heading, either way), then the rest, each part in its order; and how many are
         in the first part."""
-        need = min(margin, float(np.asarray(target, float)[:2] @ outward) - xi)
+        target = np.asarray(target, float)[:2]
+        need = min(margin, float(target @ outward) - xi)
         # 1e-9 m: the MPC's own foothold among the candidates must not fail its own margin by a rounding
         lateral = cands[:, :2] @ outward - xi
         within = lateral <= max_margin + 1e-9
         if not bound_nearest:
             within[:1] = True
-        across = np.array([outward[1], -outward[0]], float)  # the heading, up to its sign
-        along = np.abs((cands[:, :2] - np.asarray(target, float)[:2]) @ across)
-        ok = (lateral >= need - 1e-9) & within & (along <= max_along + 1e-9)
+        if np.isfinite(max_along):
+            across = np.array([outward[1], -outward[0]], float)  # the heading, up to its sign
+            within &= np.abs((cands[:, :2] - target) @ across) <= max_along + 1e-9
+        ok = (lateral >= need - 1e-9) & within
         return np.concatenate([cands[ok], cands[~ok]]), int(ok.sum())
 
     @staticmethod

@@ -653,12 +653,26 @@ def _capture_case(**options):
     rest at (0.35, 0.10, 0.9) m for the caller's velocity."""
     from srbd.stack import ControllerStack
 
-    stack = ControllerStack(StackConfig(perception=True, foothold_footprint=0.12, foothold_search_radius=0.4,
-                                        **options))
+    config = {"perception": True, "foothold_footprint": 0.12, "foothold_search_radius": 0.4, **options}
+    stack = ControllerStack(StackConfig(**config))
     _publish_hole(stack.perception.planner, -0.1)
     x = np.zeros(12)
     x[:3] = [0.35, 0.10, 0.9]
     return stack, x
+
+
+def _capture_pin(target, velocity, **options):
+    """The stack of ``_capture_case(foothold_capture=True, **options)`` with the CoM moving at ``velocity``
+    (vx, vy) m/s, the left foot in stance at (0.3, 0.15) and the right aimed at ``target`` (3,), touchdown
+    0.2 s ahead: (stack, state, the first foothold pinned)."""
+    from types import SimpleNamespace
+
+    stack, x = _capture_case(**{"foothold_capture": True, **options})
+    x[6:8] = velocity
+    replan, pinned = _recording_replan()
+    stack._perceive_foothold(replan, "left", np.array([0.3, 0.15, 0.0]), SimpleNamespace(
+        swing_target=target, touchdown_time=0.2), 0.0, x=x)
+    return stack, x, pinned[0]
 
 
 def _nearest_candidates(stack, target):
@@ -714,18 +728,11 @@ def test_capture_max_margin_keeps_the_far_outward_candidates_behind():
     the MPC foothold's and the bound, or the nearest when none does, as without capture (ties in distance
     either way); the MPC's own foothold beyond the bound goes behind too, and with
     ``foothold_capture_bound_nearest`` false only the candidates after the first do."""
-    from types import SimpleNamespace
-
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
     outward = np.array([0.0, -1.0])
-    sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)
 
     def pin(**options):
-        stack, x = _capture_case(foothold_capture=True, **options)
-        x[7] = -0.5
-        replan, pinned = _recording_replan()
-        stack._perceive_foothold(replan, "left", stance, sol, 0.0, x=x)
-        return stack, x, pinned[0]
+        return _capture_pin(target, (0.0, -0.5), **options)
 
     stack, x, free = pin()
     xi = stack.lateral_capture_point(x, stance, outward, 0.2, 9.81)
@@ -784,20 +791,13 @@ def test_capture_max_along_keeps_the_far_ahead_or_behind_candidates_behind():
     outward of the capture point is at least the lesser of 2 cm and the MPC foothold's and which lies within
     the bound along the heading, or the nearest when none does. On a turned heading the bound holds ahead
     and behind alike and not across it."""
-    from types import SimpleNamespace
-
     from srbd.stack import ControllerStack
 
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.72, -0.10, 0.0])
     outward = np.array([0.0, -1.0])
-    sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)
 
     def pin(**options):
-        stack, x = _capture_case(foothold_capture=True, **options)
-        x[7] = 0.3
-        replan, pinned = _recording_replan()
-        stack._perceive_foothold(replan, "left", stance, sol, 0.0, x=x)
-        return stack, x, pinned[0]
+        return _capture_pin(target, (0.0, 0.3), **options)
 
     stack, x, free = pin()
     xi = stack.lateral_capture_point(x, stance, outward, 0.2, 9.81)
@@ -836,25 +836,13 @@ def test_capture_wider_sagittal_searches_only_behind_the_capture_point():
     of the hole, beyond the capture point along the heading; on it pins the first candidate (in that ranking,
     brute force) both outward of the lateral capture point by the lesser of 2 cm and the MPC foothold's
     margin and behind the sagittal one by the lesser of 5 cm and the MPC foothold's."""
-    from types import SimpleNamespace
-
-    from srbd.stack import ControllerStack
-
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.68, -0.08, 0.0])
     outward, backward = np.array([0.0, -1.0]), np.array([-1.0, 0.0])
-    sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)
 
     def pin(wider_sagittal):
-        stack = ControllerStack(StackConfig(
-            perception=True, foothold_footprint=0.12, foothold_search_radius=0.23, foothold_capture=True,
-            foothold_capture_radius=0.4, foothold_inward_weight=2.0, foothold_outward_weight=2.0,
-            foothold_capture_wider_sagittal=wider_sagittal))
-        _publish_hole(stack.perception.planner, -0.1)
-        x = np.zeros(12)
-        x[:3], x[6:8] = [0.35, 0.10, 0.9], [0.3, -0.2]
-        replan, pinned = _recording_replan()
-        stack._perceive_foothold(replan, "left", stance, sol, 0.0, x=x)
-        return stack, x, pinned[0]
+        return _capture_pin(target, (0.3, -0.2), foothold_search_radius=0.23, foothold_capture_radius=0.4,
+                            foothold_inward_weight=2.0, foothold_outward_weight=2.0,
+                            foothold_capture_wider_sagittal=wider_sagittal)
 
     stack, x, off = pin(False)
     xi = stack.lateral_capture_point(x, stance, outward, 0.2, 9.81)
