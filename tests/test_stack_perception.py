@@ -662,9 +662,9 @@ def _capture_case(**options):
 
 
 def _capture_pin(target, velocity, **options):
-    """The stack of ``_capture_case(foothold_capture=True, **options)`` with the CoM moving at ``velocity``
-    (vx, vy) m/s, the left foot in stance at (0.3, 0.15) and the right aimed at ``target`` (3,), touchdown
-    0.2 s ahead: (stack, state, the first foothold pinned)."""
+    """The stack of ``_capture_case(foothold_capture=True, **options)`` (the options win) with the CoM
+    moving at ``velocity`` (vx, vy) m/s, the left foot in stance at (0.3, 0.15) and the right aimed at
+    ``target`` (3,), touchdown 0.2 s ahead: (stack, state, the first foothold pinned)."""
     from types import SimpleNamespace
 
     stack, x = _capture_case(**{"foothold_capture": True, **options})
@@ -688,23 +688,13 @@ def test_capture_point_puts_the_foot_that_stops_the_sideways_motion_first():
     at touchdown lies right of it, and the first candidate (in the nearest order, brute force) whose margin
     outward of the capture point is at least the lesser of 2 cm and the MPC foothold's is pinned instead.
     The prediction is checked against the pendulum integrated by scipy."""
-    from types import SimpleNamespace
-
     from scipy.integrate import solve_ivp
 
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.6, -0.08, 0.0])
     outward = np.array([0.0, -1.0])  # the right foot's side
-    sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)  # s from the solve
     pinned = {}
     for vy in (0.3, -0.5):
-        stack, x = _capture_case(foothold_capture=True)
-        x[7] = vy
-
-        def replan(footholds=None, regions=None, vy=vy):
-            pinned[vy] = np.array(footholds)[0]
-            return SimpleNamespace(ok=True)
-
-        stack._perceive_foothold(replan, "left", stance, sol, 0.0, x=x)
+        stack, x, pinned[vy] = _capture_pin(target, (0.0, vy))
         assert stack.capture_reorders == int(vy < 0)
         omega = np.sqrt(9.81 / 0.9)
         path = solve_ivp(lambda _, z, w=omega: [z[1], w ** 2 * (z[0] - stance[1])], (0.0, 0.2), [0.10, vy],
@@ -850,15 +840,16 @@ def test_capture_wider_sagittal_searches_only_behind_the_capture_point():
     assert np.linalg.norm(off[:2] - target[:2]) > 0.23  # from the wider search
     assert off[:2] @ backward - xs < 0  # ahead of the sagittal capture point
     _, _, on = pin(True)
+    def metric(c):  # the ranking's distance from the target, both lateral weights 2
+        return np.hypot(*((np.atleast_2d(c)[:, :2] - target[:2]) * [1.0, 2.0]).T)
+
     cands = stack.perception.footprint_candidates(target[:2], 0.0, 0.12, radius=0.4)
-    d = cands[:, :2] - target[:2]
-    cands = cands[np.argsort(np.hypot(d[:, 0], 2.0 * d[:, 1]), kind="stable")]
+    cands = cands[np.argsort(metric(cands), kind="stable")]
     lateral_ok = cands[:, :2] @ outward - xi >= min(0.02, target[:2] @ outward - xi) - 1e-9
     behind_ok = cands[:, :2] @ backward - xs >= min(0.05, target[:2] @ backward - xs) - 1e-9
     first = cands[lateral_ok & behind_ok][0]
     assert np.linalg.norm(on[:2] - target[:2]) > 0.23 and not np.allclose(on, off)
-    assert np.hypot(*((on - target)[:2] * [1.0, 2.0])) == pytest.approx(
-        np.hypot(*((first - target)[:2] * [1.0, 2.0])))
+    assert metric(on) == pytest.approx(metric(first))
     assert on[:2] @ backward - xs >= min(0.05, target[:2] @ backward - xs) - 1e-9
 
 def test_sagittal_capture_keeps_a_moved_foot_behind_the_capture_point():
@@ -868,17 +859,12 @@ def test_sagittal_capture_keeps_a_moved_foot_behind_the_capture_point():
     candidate (in the nearest order, brute force) at least the lesser of 5 cm and the MPC foothold's margin
     behind it is pinned instead. With the CoM fast (1.2 m/s) the nearest one is behind the capture point and
     stays first. The prediction is checked against the pendulum integrated by scipy."""
-    from types import SimpleNamespace
-
     from scipy.integrate import solve_ivp
 
     stance, target = np.array([0.3, 0.15, 0.0]), np.array([0.76, -0.08, 0.0])
-    sol = SimpleNamespace(swing_target=target, touchdown_time=0.2)  # s from the solve
     for vx in (0.2, 1.2):
-        stack, x = _capture_case(foothold_sagittal_capture=True)
-        x[6] = vx
-        replan, pinned = _recording_replan()
-        stack._perceive_foothold(replan, "left", stance, sol, 0.0, x=x)
+        stack, x, pin = _capture_pin(target, (vx, 0.0), foothold_capture=False,
+                                     foothold_sagittal_capture=True)
         omega = np.sqrt(9.81 / 0.9)
         path = solve_ivp(lambda _, z, w=omega: [z[1], w ** 2 * (z[0] - stance[0])], (0.0, 0.2), [0.35, vx],
                          rtol=1e-10, atol=1e-12)
@@ -889,12 +875,12 @@ def test_sagittal_capture_keeps_a_moved_foot_behind_the_capture_point():
         assert cands[0, 0] > 0.725  # the nearest: ahead of the hole
         need = min(0.05, xi - target[0])
         first_ok = next(c for c in cands if xi - c[0] >= need)
-        np.testing.assert_allclose(pinned[0], first_ok)
+        np.testing.assert_allclose(pin, first_ok)
         assert stack.sagittal_reorders == int(vx < 0.5)
         if vx < 0.5:
-            assert pinned[0][0] < xi - need + 1e-9 and np.any(pinned[0] != cands[0])
+            assert pin[0] < xi - need + 1e-9 and np.any(pin != cands[0])
         else:
-            np.testing.assert_allclose(pinned[0], cands[0])
+            np.testing.assert_allclose(pin, cands[0])
     with pytest.raises(ValueError, match="foothold_sagittal_margin"):
         StackConfig(foothold_sagittal_margin=float("inf"))
 
