@@ -43,7 +43,8 @@ def test_walk_stack_option_that_the_terrain_options_would_replace_is_refused():
     from srbd.closed_loop import WALK_RESIDUALS, WALK_STACK, WALK_TERRAIN, stack_config
 
     base = WALK_STACK + "," + WALK_RESIDUALS
-    for extra in ("foothold_fallback_radius=0.3", "swing_target_from_map=true", "mpc__fz_min=100.0"):
+    for extra in ("foothold_fallback_radius=0.3", "swing_target_from_map=true", "mpc__fz_min=100.0",
+                  "lane_sweep=true"):  # (valid only with the lanes the terrain options add)
         walk.Config(terrain="potholes", terrain_adapt=True, stack=base + "," + extra)
     for extra in ("swing_target_from_map=false", "mpc__fz_min=0", "lane_offsets=0;0.2;-0.2",
                   "foothold_fallback=cell"):
@@ -52,6 +53,8 @@ def test_walk_stack_option_that_the_terrain_options_would_replace_is_refused():
     walk.Config(terrain="potholes", terrain_adapt=False, stack=base + "," + WALK_TERRAIN + ",mpc__fz_min=0")
     assert stack_config(base + "," + WALK_TERRAIN + ",mpc__fz_min=0").mpc.fz_min == 0.0
     assert stack_config(base + ",mpc__fz_min=0," + WALK_TERRAIN).mpc.fz_min == 100.0  # what was refused
+    with pytest.raises(ValueError, match="lane_sweep needs lane_offsets"):
+        stack_config(base + ",lane_sweep=true")  # alone, without the terrain options' lanes
 
 
 def _run(module, name, tmp_path):

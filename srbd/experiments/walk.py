@@ -102,7 +102,9 @@ def _check_stack_not_overridden(stack: str) -> None:
         return {item.partition("=")[0].strip() for item in overrides.split(",") if item.strip()}
 
     base_string = WALK_STACK + "," + WALK_RESIDUALS
-    own, base = stack_config(stack), stack_config(base_string)
+    # stack's own values, parsed after the terrain options so that an option needing one of them (lane_sweep
+    # needs the lanes) is valid here as it is in the run
+    own, base = stack_config(WALK_TERRAIN + "," + stack), stack_config(base_string)
     kept = stack_config(stack + "," + WALK_TERRAIN)
     for key in keys(stack):
         value = field(own, key)
