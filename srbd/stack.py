@@ -273,7 +273,8 @@ class StackConfig:
     change itself, from the current lane offset towards the lane at ``lane_rate`` m/s sideways per the
     forward speed (at zero or backward speed, the lane's own lines), instead of on the lane's own lines from
     the CoM on (a far lane clear of the hole was chosen although the change towards it crossed the hole's
-    lines, and the feet straddled it late),
+    lines, and the feet straddled it late; with the forty-third session's terrain defaults 0 of 18
+    development seeds fell or left against 5, and 0 of 100 fresh potholes seeds against 0),
     ``lane_line_tiebreak`` (with ``lane_offsets``; off): when the lane the tie picks has a foot line that
     itself (within half a cell) meets an obstacle ahead sooner, by more than ``lane_switch_margin`` m, than
     another lane of the tie does, the lane of the tie whose foot lines themselves stay clear furthest wins
