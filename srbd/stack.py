@@ -274,7 +274,9 @@ class StackConfig:
     forward speed (at zero or backward speed, the lane's own lines), instead of on the lane's own lines from
     the CoM on (a far lane clear of the hole was chosen although the change towards it crossed the hole's
     lines, and the feet straddled it late; with the forty-third session's terrain defaults 0 of 18
-    development seeds fell or left against 5, and 0 of 100 fresh potholes seeds against 0),
+    development seeds fell or left against 5, but on the 195 fresh potholes seeds 1351-1545 1 against 0:
+    with every lane's swept lines crossing the same cells near the CoM, the lanes tie and the tie goes to
+    lane 0, seed 1464),
     ``lane_line_tiebreak`` (with ``lane_offsets``; off): when the lane the tie picks has a foot line that
     itself (within half a cell) meets an obstacle ahead sooner, by more than ``lane_switch_margin`` m, than
     another lane of the tie does, the lane of the tie whose foot lines themselves stay clear furthest wins
@@ -290,7 +292,9 @@ class StackConfig:
     ``lane_keep_current`` (with ``lane_offsets``; off): the current lane, while it is nearly the clearest
     (within ``lane_switch_margin``), is kept instead of moving towards 0 (just past a hole every lane is
     clear and the path went back towards 0, and a change begun then, or soon after for the next hole, was
-    under way as the CoM reached that hole in most straddled passages: the nineteenth session),
+    under way as the CoM reached that hole in most straddled passages: the nineteenth session; with
+    ``lane_sweep`` it keeps the lane on such a tie and walks 1464, but falls on 1 of the 18 development
+    seeds, 1189, the forty-fourth session),
     ``pin_reach_slack`` (per metre; 0 = off): a foothold pinned (or boxed) by perception whose re-plan is
     infeasible (out of the MPC's hard reach box) is re-planned once more with the reach box soft at this L1
     weight (``MpcConfig.reach_slack``, a second QP built alike) instead of keeping the MPC's own, unsafe
